@@ -1,0 +1,5 @@
+import sys
+
+from rosam.cli import main
+
+sys.exit(main())

@@ -1,0 +1,50 @@
+"""The `rosam` command line: a thin layer over library functions a user can call from Python.
+
+Each subcommand lives in ``rosam.commands.<name>`` with ``add_parser(subparsers)`` and
+``main(args) -> int``. Heavy libraries (gtsam, rerun, matplotlib) are imported inside the
+commands that need them, so ``rosam --help`` stays quick. User errors (``RosamError``) print
+one line and exit with status 2; a traceback is never the answer to bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from rosam.core.errors import RosamError
+
+COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rosam",
+        description="Range-only SLAM: a sliding-window iSAM2 smoother beside a reference EKF, "
+                    "on real logs, simulations, ROS bags and live UWB serial streams.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"rosam.commands.{name}").add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except RosamError as e:
+        print(f"rosam: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rosam: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

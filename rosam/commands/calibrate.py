@@ -1,0 +1,12 @@
+"""`rosam calibrate` (not built yet)."""
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("calibrate", help="(not built yet)")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    print("rosam calibrate: not built yet")
+    return 2

@@ -1,0 +1,146 @@
+"""One tree of dataclasses holds every setting, with defaults; a TOML file overrides parts.
+
+Unknown keys are rejected with the dotted path of the key, so a typo never silently
+falls back to a default. ``config.json`` in every results folder is ``to_dict`` of the
+configuration actually used.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ekf_baseline.config import EKFConfig
+from rosam.core.errors import ConfigError
+from rosam.live.config import LiveConfig
+from rosam.smoother.config import SmootherConfig
+from rosam.sources.sim_config import SimConfig
+
+
+@dataclass
+class RunConfig:
+    refine: bool = True  # final global batch solve for finite sources (smoother only)
+    use_known_anchors: bool = True  # hand the source's known anchors to the estimators
+    progress: bool = True
+
+
+@dataclass
+class DeadReckoningConfig:
+    pass
+
+
+@dataclass
+class Config:
+    run: RunConfig = field(default_factory=RunConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    deadreckoning: DeadReckoningConfig = field(default_factory=DeadReckoningConfig)
+    ekf: EKFConfig = field(default_factory=EKFConfig)
+    rosam: SmootherConfig = field(default_factory=SmootherConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
+
+
+def to_dict(obj) -> dict:
+    return dataclasses.asdict(obj)
+
+
+def _coerce(tp, value, path: str):
+    """Convert a TOML value to the annotated type, or raise ConfigError naming the key."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key '{path}' must be a table")
+        return from_dict(tp, value, path)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        errors = []
+        for a in args:
+            try:
+                return _coerce(a, value, path)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"bad value for '{path}'")
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key '{path}' must be a list")
+        args = typing.get_args(tp)
+        item = args[0] if args else typing.Any
+        out = [_coerce(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key '{path}' must be a table")
+        _, vt = typing.get_args(tp) or (str, typing.Any)
+        return {str(k): _coerce(vt, v, f"{path}.{k}") for k, v in value.items()}
+    if tp is typing.Any:
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{path}' must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config key '{path}' must be an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key '{path}' must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{path}' must be a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls, data: dict, path: str = ""):
+    """Build dataclass ``cls`` from ``data``; keys not in ``data`` keep their defaults."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = f"[{path}]" if path else "the top level"
+        raise ConfigError(
+            f"unknown config key '{(path + '.') if path else ''}{unknown[0]}' in {where}; "
+            f"known keys: {', '.join(sorted(names))}"
+        )
+    kwargs = {k: _coerce(hints[k], v, f"{path}.{k}" if path else k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def merge(base, overrides: dict, path: str = ""):
+    """A copy of dataclass ``base`` with ``overrides`` (a nested dict) applied."""
+    hints = typing.get_type_hints(type(base))
+    names = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ConfigError(f"unknown config key '{(path + '.') if path else ''}{unknown[0]}'")
+    changes = {}
+    for k, v in overrides.items():
+        cur = getattr(base, k)
+        sub = f"{path}.{k}" if path else k
+        if dataclasses.is_dataclass(cur) and isinstance(v, dict):
+            changes[k] = merge(cur, v, sub)
+        else:
+            changes[k] = _coerce(hints[k], v, sub)
+    return dataclasses.replace(base, **changes)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Defaults, overridden by the TOML file at ``path`` when one is given."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {p}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {p} is not valid TOML: {e}") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {p}: {e.strerror}") from None
+    return merge(Config(), data)

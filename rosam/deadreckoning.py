@@ -1,0 +1,56 @@
+"""Dead reckoning: integrate odometry only. It proves the plumbing and is the floor that
+every other estimator must beat (Plaza1 about 10 m ATE, Plaza2 about 16 m)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rosam.core.estimator import Estimate, EstimatorStats
+from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.source import EstimatorContext
+from rosam.core.trajectory import Trajectory, TrajectoryRecorder, wrap_angle
+
+
+def integrate_odometry(pose, distance: float, dheading: float) -> np.ndarray:
+    """Differential-drive step with the heading at the middle of the interval (exact for a
+    constant-curvature arc to second order; matches how wheel odometry is accumulated)."""
+    x, y, th = pose
+    mid = th + 0.5 * dheading
+    return np.array([x + distance * math.cos(mid), y + distance * math.sin(mid),
+                     float(wrap_angle(th + dheading))])
+
+
+class DeadReckoning:
+    name = "deadreckoning"
+
+    def __init__(self, config=None, context: EstimatorContext | None = None):
+        context = context or EstimatorContext()
+        self.stats = EstimatorStats()
+        self._pose = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
+        self._t: float | None = None
+        self._track = TrajectoryRecorder()
+
+    def process(self, event: Event) -> None:
+        if self._t is not None and event.t < self._t:
+            self.stats.events_dropped += 1
+            return
+        if isinstance(event, OdometryEvent):
+            if self._t is None:
+                self._track.append(event.t, self._pose)
+            self._pose = integrate_odometry(self._pose, event.distance, event.dheading)
+            self._track.append(event.t, self._pose)
+        elif isinstance(event, RangeEvent):
+            pass  # dead reckoning uses no range
+        self._t = event.t
+
+    def estimate(self) -> Estimate | None:
+        if self._t is None:
+            return None
+        return Estimate(t=self._t, pose=self._pose.copy())
+
+    def finish(self) -> None:
+        pass
+
+    def final_trajectory(self) -> Trajectory:
+        return self._track.trajectory()

@@ -1,0 +1,42 @@
+"""Estimator registry: a name on the command line to a class, imported only when chosen.
+
+Every estimator class is built as ``cls(section_config, context)`` where ``section_config`` is
+its own part of the config tree and ``context`` an ``EstimatorContext`` (no ground truth).
+"""
+from __future__ import annotations
+
+import importlib
+
+from rosam.core.errors import RosamError
+from rosam.core.source import EstimatorContext
+
+# name -> (module, class, config section, one-line description)
+ESTIMATORS: dict[str, tuple[str, str, str, str]] = {
+    "deadreckoning": ("rosam.deadreckoning", "DeadReckoning", "deadreckoning",
+                      "integrates odometry only: the floor every estimator must beat"),
+    "ekf": ("ekf_baseline.ekf", "EKF", "ekf",
+            "reference range-only EKF SLAM (the seed's design)"),
+    "rosam": ("rosam.smoother.smoother", "Smoother", "rosam",
+              "sliding-window iSAM2 range-only SLAM smoother"),
+}
+
+
+def parse_estimator_names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise RosamError("no estimator named")
+    for n in names:
+        if n not in ESTIMATORS:
+            raise RosamError(f"unknown estimator '{n}'; known: {', '.join(ESTIMATORS)}")
+    if len(set(names)) != len(names):
+        raise RosamError(f"estimator named twice in '{text}'")
+    return names
+
+
+def make_estimator(name: str, config, context: EstimatorContext):
+    module, cls_name, section, _ = ESTIMATORS[name]
+    try:
+        cls = getattr(importlib.import_module(module), cls_name)
+    except ImportError as e:
+        raise RosamError(f"estimator '{name}' is not available: {e}") from None
+    return cls(getattr(config, section), context)

@@ -1,0 +1,1 @@
+"""Live operation on a serial UWB stream: device parsers, serial reader, recording, viewer."""

@@ -1,0 +1,190 @@
+"""Accuracy and cost metrics. Pure numpy; no files, no plots.
+
+ATE: position RMSE after a rigid 2-D alignment (Umeyama / Horn, rotation and translation, no
+scale) of the estimate onto ground truth interpolated at the estimate's times. Anchor error
+uses the alignment found for the trajectory, so a map that is right but rotated counts as
+right (ranges cannot observe a global rotation), while a wrong map does not.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rosam.core.estimator import Estimate, RangeCalibration
+from rosam.core.events import RangeEvent
+from rosam.core.source import GroundTruth
+from rosam.core.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class Rigid2D:
+    """p_truth = R @ p_est + t."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    @classmethod
+    def identity(cls) -> "Rigid2D":
+        return cls(np.eye(2), np.zeros(2))
+
+    def apply(self, xy) -> np.ndarray:
+        return np.asarray(xy, dtype=float) @ self.R.T + self.t
+
+    @property
+    def angle(self) -> float:
+        return math.atan2(self.R[1, 0], self.R[0, 0])
+
+
+def align_rigid_2d(est_xy, ref_xy) -> Rigid2D:
+    """Least-squares rotation and translation taking ``est_xy`` onto ``ref_xy`` (Umeyama 1991,
+    without scale: odometry fixes the metric scale, so scale must not be fitted away)."""
+    a = np.asarray(est_xy, dtype=float)
+    b = np.asarray(ref_xy, dtype=float)
+    if len(a) < 2:
+        return Rigid2D(np.eye(2), (b.mean(0) - a.mean(0)) if len(a) else np.zeros(2))
+    ma, mb = a.mean(0), b.mean(0)
+    H = (a - ma).T @ (b - mb)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    return Rigid2D(R, mb - R @ ma)
+
+
+def rmse(err_xy) -> float:
+    e = np.asarray(err_xy, dtype=float)
+    if e.size == 0:
+        return float("nan")
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+
+
+def _paired(traj: Trajectory, gt: GroundTruth):
+    """Estimate positions and GT interpolated at the estimate's times, inside GT's span."""
+    g = gt.trajectory
+    t0 = g.t[0] if gt.valid_from is None else max(g.t[0], gt.valid_from)
+    keep = (traj.t >= t0) & (traj.t <= g.t[-1])
+    return traj.xy[keep], g.positions_at(traj.t[keep]), traj.t[keep]
+
+
+def ate(traj: Trajectory, gt: GroundTruth, align: bool = True) -> tuple[float, Rigid2D]:
+    """(ATE in metres, the alignment used). NaN when the two do not overlap in time."""
+    est, ref, _ = _paired(traj, gt)
+    if len(est) == 0:
+        return float("nan"), Rigid2D.identity()
+    T = align_rigid_2d(est, ref) if align else Rigid2D.identity()
+    return rmse(T.apply(est) - ref), T
+
+
+def position_errors(traj: Trajectory, gt: GroundTruth, T: Rigid2D) -> tuple[np.ndarray, np.ndarray]:
+    """(times, per-pose aligned position error) for error-over-time plots."""
+    est, ref, t = _paired(traj, gt)
+    return t, np.linalg.norm(T.apply(est) - ref, axis=1) if len(est) else np.zeros(0)
+
+
+def anchor_errors(anchors: dict, gt: GroundTruth, T: Rigid2D) -> dict[str, float]:
+    out = {}
+    for aid, a in sorted(anchors.items()):
+        if aid in gt.anchors:
+            out[aid] = float(np.linalg.norm(T.apply(np.asarray(a.xy, dtype=float)[None])[0] - gt.anchors[aid]))
+    return out
+
+
+def endpoint_error(traj: Trajectory, gt: GroundTruth, T: Rigid2D) -> float:
+    """Aligned error of the last pose: the seed's loop-closure error when the run ends where
+    it started."""
+    est, ref, _ = _paired(traj, gt)
+    if len(est) == 0:
+        return float("nan")
+    return float(np.linalg.norm(T.apply(est[-1:])[0] - ref[-1]))
+
+
+def range_residuals(traj: Trajectory, estimate: Estimate | None, ranges: list[RangeEvent]) -> np.ndarray:
+    """z - (scale * |p(t) - a| + offset) for every range to an estimated anchor, over the final
+    trajectory interpolated at the range's time. Should centre on 0 (seed indicator 1)."""
+    if estimate is None or not estimate.anchors or len(traj) == 0 or not ranges:
+        return np.zeros(0)
+    cal = estimate.calibration or RangeCalibration()
+    rows = [(r.t, r.range, r.anchor) for r in ranges
+            if r.anchor in estimate.anchors and traj.t[0] <= r.t <= traj.t[-1]]
+    if not rows:
+        return np.zeros(0)
+    t = np.array([r[0] for r in rows])
+    z = np.array([r[1] for r in rows])
+    p = traj.positions_at(t)
+    a = np.array([estimate.anchors[r[2]].xy for r in rows], dtype=float)
+    scale = np.array([cal.of(r[2])[0] for r in rows])
+    offset = np.array([cal.of(r[2])[1] for r in rows])
+    return z - (scale * np.linalg.norm(p - a, axis=1) + offset)
+
+
+def latency_ms(latencies_s) -> dict[str, float | None]:
+    if len(latencies_s) == 0:
+        return {"p50": None, "p99": None, "max": None}
+    ms = np.asarray(latencies_s, dtype=float) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+
+
+def _num(x):
+    """JSON-friendly: NaN and inf become None (null)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def estimator_metrics(run, result) -> dict:
+    """The metrics.json entry for one estimator run (``rosam.runner.EstimatorRun``)."""
+    gt = result.source.meta.ground_truth
+    est = run.final_estimate
+    final = run.final if run.final is not None else Trajectory.empty()
+    online = run.online.trajectory()
+    best = run.refined if run.refined is not None else final
+    best_est = run.refined_estimate if run.refined is not None else est
+    res = range_residuals(best, best_est, result.ranges)
+    stats = run.estimator.stats.as_dict()
+    m = {
+        "ate_online_m": None, "ate_final_m": None, "ate_refined_m": None, "ate_unaligned_m": None,
+        "anchor_rmse_m": None, "anchor_error_m": {}, "endpoint_error_m": None,
+        "range_residual_mean_m": _num(res.mean()) if res.size else None,
+        "range_residual_std_m": _num(res.std()) if res.size else None,
+        "ranges_used": stats.get("ranges_used"),
+        "ranges_rejected": stats.get("ranges_rejected"),
+        "events_dropped": stats.get("events_dropped"),
+        "solver_recoveries": stats.get("solver_recoveries"),
+        "latency_ms": latency_ms(run.latencies_s),
+        "wall_s": _num(run.wall_s),
+        "realtime_factor": _num(result.duration_s / run.wall_s) if run.wall_s > 0 else None,
+        "refine_s": _num(run.refine_s),
+        "calibration": best_est.calibration.as_dict() if best_est is not None else None,
+        "anchors": {a: {"x": float(v.xy[0]), "y": float(v.xy[1]),
+                        "cov": None if v.cov is None else np.asarray(v.cov).tolist()}
+                    for a, v in (best_est.anchors.items() if best_est else [])},
+        "stats": stats,
+    }
+    if gt is None or len(gt.trajectory) == 0:
+        return m
+    a_online, _ = ate(online, gt) if len(online) else (float("nan"), None)
+    a_final, T = ate(final, gt) if len(final) else (float("nan"), Rigid2D.identity())
+    a_unal, _ = ate(final, gt, align=False) if len(final) else (float("nan"), None)
+    m.update(ate_online_m=_num(a_online), ate_final_m=_num(a_final), ate_unaligned_m=_num(a_unal))
+    if run.refined is not None and len(run.refined):
+        a_ref, T = ate(run.refined, gt)
+        m["ate_refined_m"] = _num(a_ref)
+    m["endpoint_error_m"] = _num(endpoint_error(best, gt, T))
+    if best_est is not None and best_est.anchors and gt.anchors:
+        errs = anchor_errors(best_est.anchors, gt, T)
+        m["anchor_error_m"] = errs
+        m["anchor_rmse_m"] = _num(math.sqrt(np.mean(np.square(list(errs.values()))))) if errs else None
+    return m
+
+
+def run_metrics(result) -> dict:
+    """The whole metrics.json document for a run."""
+    return {
+        "source": result.source.meta.name,
+        "duration_s": float(result.duration_s),
+        "events": result.n_events,
+        "input_problems": result.source.problems.as_dict(),
+        "estimators": {name: estimator_metrics(run, result) for name, run in result.runs.items()},
+    }

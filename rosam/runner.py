@@ -1,0 +1,139 @@
+"""The one loop: feed one source to any number of estimators, in one pass.
+
+Because every estimator is fed from the same iteration, "both read the same stream" holds by
+construction; the runner also hashes what each consumed so a test can prove it. Timing,
+progress and the online trajectories exist here once, for every estimator.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from rosam.core.estimator import Estimate, Estimator
+from rosam.core.events import Event, OdometryEvent, RangeEvent, event_key
+from rosam.core.source import Source
+from rosam.core.stream import checked_events
+from rosam.core.trajectory import Trajectory, TrajectoryRecorder
+
+
+@dataclass
+class EstimatorRun:
+    """Everything the runner recorded about one estimator."""
+
+    name: str
+    estimator: Estimator
+    online: TrajectoryRecorder = field(default_factory=TrajectoryRecorder)
+    online_cov: list = field(default_factory=list)
+    latencies_s: list = field(default_factory=list)
+    wall_s: float = 0.0
+    final: Trajectory | None = None
+    final_estimate: Estimate | None = None
+    refined: Trajectory | None = None
+    refined_estimate: Estimate | None = None
+    refine_s: float | None = None
+    stream_hash: str = ""
+
+
+@dataclass
+class RunResult:
+    source: Source
+    runs: dict[str, EstimatorRun]
+    ranges: list[RangeEvent]
+    first_t: float | None
+    last_t: float | None
+    n_events: int
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_t is None:
+            return 0.0
+        return float(self.last_t - self.first_t)
+
+
+def _progress(total_hint, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total_hint, unit="s", unit_scale=False, leave=False, dynamic_ncols=True,
+                bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s of data [{elapsed}<{remaining}]")
+
+
+def _record_online(run: EstimatorRun, t: float) -> None:
+    est = run.estimator.estimate()
+    if est is None:
+        return
+    p = np.asarray(est.pose, dtype=float)
+    if not np.all(np.isfinite(p)):
+        return  # an estimator never emits NaN; if one tried, the pose is not recorded
+    run.online.append(t, p)
+    run.online_cov.append(None if est.cov is None else np.asarray(est.cov, dtype=float))
+
+
+def run_estimators(
+    source: Source,
+    estimators: dict[str, Estimator],
+    progress: bool = False,
+    refine: bool = False,
+    on_event: Callable[[Event, dict[str, EstimatorRun]], None] | None = None,
+) -> RunResult:
+    """One pass of ``source`` through every estimator; then finish, final and refine."""
+    runs = {name: EstimatorRun(name, est) for name, est in estimators.items()}
+    hashes = {name: hashlib.sha256() for name in runs}
+    ranges: list[RangeEvent] = []
+    first_t = last_t = None
+    n = 0
+    seen_odometry = False
+    gt = source.meta.ground_truth
+    bar = _progress(float(gt.trajectory.t[-1] - gt.trajectory.t[0]) if gt and len(gt.trajectory) else None,
+                    progress and source.meta.finite)
+    shown = 0.0
+    try:
+        for ev in checked_events(source, source.problems):
+            n += 1
+            first_t = ev.t if first_t is None else first_t
+            last_t = ev.t
+            key = event_key(ev).encode()
+            is_odom = isinstance(ev, OdometryEvent)
+            seen_odometry = seen_odometry or is_odom
+            if isinstance(ev, RangeEvent):
+                ranges.append(ev)
+            for name, run in runs.items():
+                hashes[name].update(key)
+                t0 = time.perf_counter()
+                run.estimator.process(ev)
+                dt = time.perf_counter() - t0
+                run.latencies_s.append(dt)
+                run.wall_s += dt
+                # Online poses are recorded after each odometry event; a stream without
+                # odometry is recorded after each range instead.
+                if is_odom or not seen_odometry:
+                    _record_online(run, ev.t)
+            if on_event is not None:
+                on_event(ev, runs)
+            if bar is not None and ev.t - first_t - shown >= 1.0:
+                bar.update(ev.t - first_t - shown)
+                shown = ev.t - first_t
+    finally:
+        if bar is not None:
+            bar.close()
+    for name, run in runs.items():
+        run.stream_hash = hashes[name].hexdigest()
+        t0 = time.perf_counter()
+        run.estimator.finish()
+        run.wall_s += time.perf_counter() - t0
+        run.final = run.estimator.final_trajectory()
+        run.final_estimate = run.estimator.estimate()
+        if refine and source.meta.finite and hasattr(run.estimator, "refine"):
+            t0 = time.perf_counter()
+            run.refined = run.estimator.refine()
+            run.refine_s = time.perf_counter() - t0
+            run.refined_estimate = run.estimator.estimate()
+    return RunResult(source, runs, ranges, first_t, last_t, n)

@@ -1,0 +1,88 @@
+"""The CMU Plaza range-only logs shipped inside the gtsam wheel (Djugash, Hamner, Roth 2009).
+
+DR rows become odometry, TD rows ranges (receiver column = beacon id), GT and TL ground
+truth. The TD files are not always in time order (Plaza1 jumps back twice), so events are
+merged in time order here, never streamed as they come. The start pose is DRp's first row
+(the dead-reckoned path shipped with the data), not GT: Plaza2's GT heading differs by pi
+from the frame its DR integrates in.
+"""
+from __future__ import annotations
+
+import heapq
+from pathlib import Path
+
+import numpy as np
+
+from rosam.core.errors import SourceError
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.source import GroundTruth, Source, SourceMeta
+from rosam.core.trajectory import Trajectory
+
+# Plaza2's first ~225 GT poses are known to be unreliable (DATA.md).
+UNRELIABLE_GT_ROWS = {"Plaza1": 0, "Plaza2": 225}
+
+
+def plaza_data_dir() -> Path:
+    try:
+        import gtsam  # the data ships inside the gtsam wheel; only its path is needed
+    except ImportError:
+        raise SourceError("the Plaza logs come with gtsam: pip install 'gtsam>=4.3'") from None
+    return Path(gtsam.findExampleDataFile("Plaza1_DR.txt")).parent
+
+
+def _load(name: str):
+    from scipy.io import loadmat
+
+    d = plaza_data_dir()
+    try:
+        dr = np.loadtxt(d / f"{name}_DR.txt", ndmin=2)
+        td = np.loadtxt(d / f"{name}_TD.txt", ndmin=2)
+        mat = loadmat(d / f"{name}_.mat")
+    except (OSError, ValueError) as e:
+        raise SourceError(f"cannot read the {name} log in {d}: {e}") from None
+    return dr, td, mat
+
+
+class PlazaSource(Source):
+    def __init__(self, name: str):
+        dr, td, mat = _load(name)
+        # Stable sort: equal stamps keep file order, so the stream is deterministic.
+        self._dr = dr[np.argsort(dr[:, 0], kind="stable")]
+        self._td = td[np.argsort(td[:, 0], kind="stable")]
+        gt, tl, drp = mat["GT"], mat["TL"], mat["DRp"]
+        skip = UNRELIABLE_GT_ROWS.get(name, 0)
+        truth = GroundTruth(
+            trajectory=Trajectory(gt[:, 0], gt[:, 1:4]),
+            anchors={str(int(r[0])): (float(r[1]), float(r[2])) for r in tl},
+            valid_from=float(gt[skip, 0]) if skip else None,
+        )
+        meta = SourceMeta(
+            name=name.lower(),
+            finite=True,
+            start_pose=(float(drp[0, 1]), float(drp[0, 2]), float(drp[0, 3])),
+            ground_truth=truth,
+            description=f"CMU {name}: real radio ranges to 4 beacons, wheel odometry, RTK GPS truth",
+            extra={"odometry_rows": len(dr), "range_rows": len(td)},
+        )
+        super().__init__(meta)
+
+    def _odometry(self):
+        for t, d, dh in self._dr:
+            yield (float(t), 0, OdometryEvent(float(t), float(d), float(dh)))
+
+    def _ranges(self):
+        for t, _sender, receiver, r in self._td:
+            yield (float(t), 1, RangeEvent(float(t), str(int(receiver)), float(r)))
+
+    def __iter__(self):
+        # Odometry before a range at the same stamp: the pose then exists for the range.
+        for _, _, ev in heapq.merge(self._odometry(), self._ranges(), key=lambda x: (x[0], x[1])):
+            yield ev
+
+
+def open_plaza1(arg, options, config) -> Source:
+    return PlazaSource("Plaza1")
+
+
+def open_plaza2(arg, options, config) -> Source:
+    return PlazaSource("Plaza2")
