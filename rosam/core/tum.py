@@ -1,0 +1,24 @@
+"""TUM trajectory files: one line `t x y z qx qy qz qw` per pose, z = 0, yaw as a quaternion
+about z. evo and most SLAM tools read them."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .trajectory import Trajectory
+
+
+def write_tum(path: str | Path, traj: Trajectory) -> None:
+    with open(path, "w") as f:
+        for t, (x, y, th) in zip(traj.t, traj.poses):
+            f.write(f"{t:.9f} {x:.6f} {y:.6f} 0 0 0 {math.sin(th / 2):.9f} {math.cos(th / 2):.9f}\n")
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    rows = np.loadtxt(path, ndmin=2)
+    if rows.size == 0:
+        return Trajectory.empty()
+    yaw = 2.0 * np.arctan2(rows[:, 6], rows[:, 7])
+    return Trajectory(rows[:, 0], np.column_stack([rows[:, 1], rows[:, 2], yaw]))

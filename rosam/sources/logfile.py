@@ -1,0 +1,161 @@
+"""rosam's own log format: JSON Lines, one header line with the metadata, one line per event.
+
+    {"format": "rosam-log", "version": 1, "meta": {...}}
+    {"type": "odom", "t": 12.3, "distance": 0.05, "dheading": -0.001}
+    {"type": "range", "t": 12.31, "anchor": "0CA8", "range": 4.2, "sigma": null}
+
+Floats are written with Python's shortest round-trip repr, so write -> read gives back the
+very same numbers and a run on the log gives exactly the figures of a run on the source.
+Ground truth, when the source has it, travels in the header for evaluation only.
+
+A header whose format is "rosam-recording" (raw bytes recorded by `rosam live`) is handed
+to the live package, which re-parses it with the device parser that read it live.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Iterable, TextIO
+
+import numpy as np
+
+from rosam.core.errors import SourceError
+from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.source import GroundTruth, KnownAnchor, Source, SourceMeta
+from rosam.core.trajectory import Trajectory
+
+FORMAT = "rosam-log"
+VERSION = 1
+
+
+def meta_to_json(meta: SourceMeta) -> dict:
+    gt = meta.ground_truth
+    return {
+        "name": meta.name,
+        "finite": meta.finite,
+        "start_pose": list(meta.start_pose) if meta.start_pose is not None else None,
+        "known_anchors": [{"id": a.id, "x": a.x, "y": a.y, "sigma": a.sigma} for a in meta.known_anchors],
+        "description": meta.description,
+        "ground_truth": None if gt is None else {
+            "t": gt.trajectory.t.tolist(),
+            "poses": gt.trajectory.poses.tolist(),
+            "anchors": {k: list(v) for k, v in gt.anchors.items()},
+            "valid_from": gt.valid_from,
+        },
+    }
+
+
+def meta_from_json(d: dict, where: str) -> SourceMeta:
+    try:
+        gt = d.get("ground_truth")
+        truth = None if gt is None else GroundTruth(
+            trajectory=Trajectory(np.array(gt["t"], dtype=float), np.array(gt["poses"], dtype=float)),
+            anchors={str(k): (float(v[0]), float(v[1])) for k, v in gt.get("anchors", {}).items()},
+            valid_from=gt.get("valid_from"),
+        )
+        sp = d.get("start_pose")
+        return SourceMeta(
+            name=str(d.get("name", "log")),
+            finite=True,
+            start_pose=tuple(float(v) for v in sp) if sp is not None else None,
+            known_anchors=[KnownAnchor(str(a["id"]), float(a["x"]), float(a["y"]), float(a["sigma"]))
+                           for a in d.get("known_anchors", [])],
+            ground_truth=truth,
+            description=str(d.get("description", "")),
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise SourceError(f"{where}: malformed header metadata ({e})") from None
+
+
+def event_to_json(ev: Event) -> dict:
+    if isinstance(ev, RangeEvent):
+        return {"type": "range", "t": ev.t, "anchor": ev.anchor, "range": ev.range, "sigma": ev.sigma}
+    return {"type": "odom", "t": ev.t, "distance": ev.distance, "dheading": ev.dheading}
+
+
+def event_from_json(d: dict) -> Event:
+    """Raises KeyError/TypeError/ValueError on a malformed record (the reader counts those)."""
+    kind = d["type"]
+    if kind == "range":
+        sigma = d.get("sigma")
+        return RangeEvent(float(d["t"]), str(d["anchor"]), float(d["range"]),
+                          None if sigma is None else float(sigma))
+    if kind == "odom":
+        return OdometryEvent(float(d["t"]), float(d["distance"]), float(d["dheading"]))
+    raise ValueError(f"unknown event type {kind!r}")
+
+
+def _dumps(obj) -> str:
+    # allow_nan=False: a NaN in a log would not be JSON; the stream guard drops NaN anyway.
+    return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+
+
+def write_log(source: Source, out: TextIO, events: Iterable[Event] | None = None) -> int:
+    """Write ``source`` (its metadata, then ``events`` or its own events) as a rosam log."""
+    out.write(_dumps({"format": FORMAT, "version": VERSION, "meta": meta_to_json(source.meta)}) + "\n")
+    n = 0
+    for ev in (source if events is None else events):
+        rec = event_to_json(ev)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in rec.values()):
+            continue
+        out.write(_dumps(rec) + "\n")
+        n += 1
+    return n
+
+
+class LogSource(Source):
+    def __init__(self, path: Path, meta: SourceMeta, first_line: int):
+        super().__init__(meta)
+        self.path = path
+        self._first_line = first_line
+
+    def __iter__(self):
+        # Each iteration re-reads the file; problems are counted once per iteration.
+        self.problems = type(self.problems)()
+        with open(self.path, "r", encoding="utf-8", errors="replace") as f:
+            for lineno, line in enumerate(f, start=1):
+                if lineno < self._first_line or not line.strip():
+                    continue
+                try:
+                    ev = event_from_json(json.loads(line))
+                except (ValueError, KeyError, TypeError) as e:
+                    truncated = not line.endswith("\n")
+                    what = "truncated last line" if truncated else "malformed line"
+                    self.problems.add(what, f"{self.path}:{lineno}: {what} skipped ({e})", fatal=not truncated)
+                    continue
+                yield ev
+
+
+def read_header(path: Path) -> tuple[dict, int]:
+    try:
+        with open(path, "r", encoding="utf-8", errors="replace") as f:
+            first = f.readline()
+    except FileNotFoundError:
+        raise SourceError(f"log file not found: {path}") from None
+    except IsADirectoryError:
+        raise SourceError(f"log path is a directory: {path}") from None
+    except OSError as e:
+        raise SourceError(f"cannot read log file {path}: {e.strerror}") from None
+    try:
+        header = json.loads(first)
+        if not isinstance(header, dict) or "format" not in header:
+            raise ValueError("no 'format' key")
+    except ValueError as e:
+        raise SourceError(f"{path}:1: not a rosam log or recording header ({e})") from None
+    return header, 2
+
+
+def open_log(arg, options, config) -> Source:
+    path = Path(arg)
+    header, first_line = read_header(path)
+    fmt = header.get("format")
+    if fmt == "rosam-recording":
+        from rosam.live.recording import open_recording
+
+        return open_recording(path, header, config)
+    if fmt != FORMAT:
+        raise SourceError(f"{path}:1: unknown log format {fmt!r} (expected {FORMAT!r} or 'rosam-recording')")
+    if header.get("version") != VERSION:
+        raise SourceError(f"{path}:1: log version {header.get('version')!r} is not supported (expected {VERSION})")
+    return LogSource(path, meta_from_json(header.get("meta", {}), f"{path}:1"), first_line)
