@@ -35,13 +35,11 @@ class DeadReckoning:
         if self._t is not None and event.t < self._t:
             self.stats.events_dropped += 1
             return
+        if self._t is None and isinstance(event, RangeEvent):
+            self._track.append(event.t, self._pose)  # the start pose, known before any motion
         if isinstance(event, OdometryEvent):
-            if self._t is None:
-                self._track.append(event.t, self._pose)
             self._pose = integrate_odometry(self._pose, event.distance, event.dheading)
             self._track.append(event.t, self._pose)
-        elif isinstance(event, RangeEvent):
-            pass  # dead reckoning uses no range
         self._t = event.t
 
     def estimate(self) -> Estimate | None:

@@ -1,0 +1,122 @@
+"""Every source yields well-formed events in non-decreasing time; Plaza counts; log round trip."""
+import json
+import math
+
+import pytest
+
+from rosam.config import load_config
+from rosam.core.errors import SourceError
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.source import Problems
+from rosam.core.stream import checked_events
+from rosam.sources import open_source, split_spec
+from rosam.sources.logfile import write_log
+
+
+def _check_well_formed(events):
+    last = -math.inf
+    n_odom = n_range = 0
+    for ev in events:
+        assert isinstance(ev, (RangeEvent, OdometryEvent))
+        assert math.isfinite(ev.t) and ev.t >= last
+        last = ev.t
+        if isinstance(ev, RangeEvent):
+            assert isinstance(ev.anchor, str) and ev.anchor
+            assert math.isfinite(ev.range) and ev.range >= 0
+            n_range += 1
+        else:
+            assert math.isfinite(ev.distance) and math.isfinite(ev.dheading)
+            n_odom += 1
+    return n_odom, n_range
+
+
+@pytest.mark.parametrize("name, n_odom, n_range", [("plaza1", 9657, 3529), ("plaza2", 4090, 1816)])
+def test_plaza_counts_and_time_order(name, n_odom, n_range):
+    src = open_source(name, load_config())
+    assert _check_well_formed(src) == (n_odom, n_range)
+    assert set(src.meta.ground_truth.anchors) == {"0", "1", "5", "6"}
+    assert src.meta.start_pose is not None
+    assert not src.meta.known_anchors  # Plaza gives the estimators no anchor knowledge
+
+
+def test_plaza2_start_heading_comes_from_drp_not_gt():
+    src = open_source("plaza2", load_config())
+    gt_heading = src.meta.ground_truth.trajectory.poses[0, 2]
+    assert abs(math.remainder(src.meta.start_pose[2] - gt_heading, 2 * math.pi)) > 2.5  # differ by ~pi
+
+
+def test_sim_default_well_formed():
+    pytest.importorskip("rosam.sources.sim")
+    src = open_source("sim", load_config())
+    n_odom, n_range = _check_well_formed(src)
+    assert n_odom > 0 and n_range > 0
+
+
+@pytest.mark.parametrize("spec", ["nosuch", "log", "log:/nonexistent/file.jsonl"])
+def test_bad_source_is_a_source_error(spec):
+    with pytest.raises(SourceError):
+        open_source(spec, load_config())
+
+
+def test_split_spec():
+    assert split_spec("plaza1") == ("plaza1", None, {})
+    assert split_spec("sim:nlos?seed=3&duration_s=10") == ("sim", "nlos", {"seed": "3", "duration_s": "10"})
+    assert split_spec("sim?seed=3") == ("sim", None, {"seed": "3"})
+    assert split_spec("log:/tmp/a b.jsonl") == ("log", "/tmp/a b.jsonl", {})
+
+
+def test_log_round_trip_is_exact(tmp_path):
+    src = open_source("plaza2", load_config())
+    path = tmp_path / "p2.jsonl"
+    with open(path, "w") as f:
+        write_log(src, f)
+    back = open_source(f"log:{path}", load_config())
+    assert list(back) == list(src)
+    gt0, gt1 = src.meta.ground_truth, back.meta.ground_truth
+    assert (gt0.trajectory.poses == gt1.trajectory.poses).all()
+    assert gt0.anchors == gt1.anchors and gt0.valid_from == gt1.valid_from
+    assert back.meta.start_pose == src.meta.start_pose
+    assert not back.problems
+
+
+def _write(path, lines):
+    path.write_text("".join(lines))
+
+
+def test_log_malformed_and_truncated_lines_are_counted_not_fatal_to_reading(tmp_path):
+    header = json.dumps({"format": "rosam-log", "version": 1, "meta": {"name": "x"}}) + "\n"
+    good = [json.dumps({"type": "odom", "t": i * 0.1, "distance": 0.1, "dheading": 0.0}) + "\n" for i in range(5)]
+    path = tmp_path / "bad.jsonl"
+    _write(path, [header, good[0], "not json\n", good[1], '{"type": "range", "t": 1}\n', good[2],
+                  '{"type": "odom", "t": 0.5, "dista'])
+    src = open_source(f"log:{path}", load_config())
+    events = list(src)
+    assert len(events) == 3  # nothing that was readable is lost
+    assert src.problems.counts["malformed line"] == 2
+    assert src.problems.counts["truncated last line"] == 1
+    assert src.problems.fatal
+    assert any(f"{path}:3:" in m for m in src.problems.messages)
+
+
+def test_log_bad_header(tmp_path):
+    path = tmp_path / "h.jsonl"
+    path.write_text("hello\n")
+    with pytest.raises(SourceError, match=":1:"):
+        open_source(f"log:{path}", load_config())
+    path.write_text(json.dumps({"format": "other"}) + "\n")
+    with pytest.raises(SourceError, match="unknown log format"):
+        open_source(f"log:{path}", load_config())
+
+
+def test_stream_guard_drops_and_counts_bad_events():
+    events = [OdometryEvent(0.0, 0.1, 0.0), RangeEvent(0.1, "a", float("nan")), RangeEvent(0.2, "a", -1.0),
+              RangeEvent(0.3, "a", 2.0), OdometryEvent(0.25, 0.1, 0.0), OdometryEvent(float("inf"), 0, 0),
+              OdometryEvent(0.4, float("nan"), 0.0), RangeEvent(0.5, "a", 2.0, sigma=-1.0)]
+    p = Problems()
+    out = list(checked_events(events, p))
+    assert [e.t for e in out] == [0.0, 0.3, 0.5]
+    assert out[-1].sigma is None
+    assert p.counts["invalid range"] == 2
+    assert p.counts["time going backwards"] == 1
+    assert p.counts["non-finite time"] == 1
+    assert p.counts["invalid odometry"] == 1
