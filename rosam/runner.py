@@ -7,8 +7,8 @@ progress and the online trajectories exist here once, for every estimator.
 from __future__ import annotations
 
 import hashlib
-import math
 import time
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -29,7 +29,7 @@ class EstimatorRun:
     estimator: Estimator
     online: TrajectoryRecorder = field(default_factory=TrajectoryRecorder)
     online_cov: list = field(default_factory=list)
-    latencies_s: list = field(default_factory=list)
+    latencies_s: array = field(default_factory=lambda: array("d"))
     wall_s: float = 0.0
     final: Trajectory | None = None
     final_estimate: Estimate | None = None
@@ -83,8 +83,12 @@ def run_estimators(
     progress: bool = False,
     refine: bool = False,
     on_event: Callable[[Event, dict[str, EstimatorRun]], None] | None = None,
+    keep_ranges: bool = True,
 ) -> RunResult:
-    """One pass of ``source`` through every estimator; then finish, final and refine."""
+    """One pass of ``source`` through every estimator; then finish, final and refine.
+
+    ``keep_ranges=False`` keeps no copy of the ranges (no range residual metrics then), for
+    benchmarks that must show an estimator's memory staying flat on very long streams."""
     runs = {name: EstimatorRun(name, est) for name, est in estimators.items()}
     hashes = {name: hashlib.sha256() for name in runs}
     ranges: list[RangeEvent] = []
@@ -103,7 +107,7 @@ def run_estimators(
             key = event_key(ev).encode()
             is_odom = isinstance(ev, OdometryEvent)
             seen_odometry = seen_odometry or is_odom
-            if isinstance(ev, RangeEvent):
+            if keep_ranges and isinstance(ev, RangeEvent):
                 ranges.append(ev)
             for name, run in runs.items():
                 hashes[name].update(key)

@@ -1,6 +1,7 @@
 """Timed 2-D trajectories (x, y, theta) and interpolation on them."""
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,15 +55,16 @@ class Trajectory:
 
 
 class TrajectoryRecorder:
-    """Appends poses one at a time without quadratic list-to-array cost."""
+    """Appends poses one at a time into flat double arrays: 32 bytes a pose, no per-pose
+    Python objects, so a day-long live run stays small."""
 
     def __init__(self):
-        self._t: list[float] = []
-        self._p: list[tuple[float, float, float]] = []
+        self._t = array("d")
+        self._p = array("d")
 
     def append(self, t: float, pose) -> None:
         self._t.append(float(t))
-        self._p.append((float(pose[0]), float(pose[1]), float(pose[2])))
+        self._p.extend((float(pose[0]), float(pose[1]), float(pose[2])))
 
     def __len__(self) -> int:
         return len(self._t)
@@ -70,4 +72,5 @@ class TrajectoryRecorder:
     def trajectory(self) -> Trajectory:
         if not self._t:
             return Trajectory.empty()
-        return Trajectory(np.array(self._t), np.array(self._p))
+        return Trajectory(np.frombuffer(self._t, dtype=float).copy(),
+                          np.frombuffer(self._p, dtype=float).reshape(-1, 3).copy())
