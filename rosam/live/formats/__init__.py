@@ -1,0 +1,30 @@
+"""Device formats: a name on the command line to its parser (and the encoder sim-device uses)."""
+from __future__ import annotations
+
+import importlib
+
+from rosam.core.errors import RosamError
+
+# name -> (module, parser class)
+FORMATS: dict[str, tuple[str, str]] = {
+    "csv": ("rosam.live.formats.csv", "CsvParser"),
+    "dwm1001": ("rosam.live.formats.dwm1001", "Dwm1001Parser"),
+    "trek1000": ("rosam.live.formats.trek1000", "Trek1000Parser"),
+    "makerfabs": ("rosam.live.formats.makerfabs", "MakerfabsParser"),
+    "nlink": ("rosam.live.formats.nlink", "NlinkParser"),
+}
+
+
+def format_module(name: str):
+    if name not in FORMATS:
+        raise RosamError(f"unknown device format '{name}'; known: {', '.join(FORMATS)}")
+    return importlib.import_module(FORMATS[name][0])
+
+
+def make_parser(name: str, config=None, problems=None):
+    return getattr(format_module(name), FORMATS[name][1])(config, problems)
+
+
+def make_odometry_parser(config=None, problems=None):
+    from .odometry import OdometryParser
+    return OdometryParser(config, problems)

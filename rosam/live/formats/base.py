@@ -1,0 +1,94 @@
+"""What every device parser is: bytes in, events out, bad input counted, never an exception.
+
+A parser is fed raw chunks as they arrive (``feed(data, t)``) and keeps the partial line
+between chunks. Every event is stamped ``t``, the arrival time of the chunk that completed
+its line (the devices send no usable timestamp; see rosam.live.clock). Unknown and broken
+lines go to ``problems`` (a shared ``rosam.core.source.Problems``) and are skipped.
+"""
+from __future__ import annotations
+
+import math
+
+from rosam.core.events import Event
+from rosam.core.source import KnownAnchor, Problems
+from rosam.live.config import LiveConfig
+
+
+class Parser:
+    name = "?"
+    binary = False  # binary formats are recorded as base64, text ones as text
+
+    def __init__(self, config: LiveConfig | None = None, problems: Problems | None = None):
+        self.config = config or LiveConfig()
+        self.problems = problems if problems is not None else Problems()
+        self.known_anchors: dict[str, KnownAnchor] = {}  # positions the device announced
+        self.records_ok = 0
+        self._buf = bytearray()
+
+    def reset(self) -> None:
+        """The device was reopened: a partial line from before the gap is dropped."""
+        self._buf.clear()
+
+    def feed(self, data: bytes, t: float) -> list[Event]:
+        raise NotImplementedError
+
+    def _safe(self, fn, arg, t: float) -> list[Event]:
+        # Belt and braces: a parser bug on some odd input is a counted broken record, not a crash.
+        try:
+            return fn(arg, t)
+        except Exception as e:  # noqa: BLE001 - the promise is "never raises"
+            self.problems.add(f"{self.name}: broken line", f"{self.name}: could not parse {bytes(arg)[:60]!r}: {e}")
+            return []
+
+
+class LineParser(Parser):
+    """Text devices: one record per line, '\\n' or '\\r\\n' terminated."""
+
+    def feed(self, data: bytes, t: float) -> list[Event]:
+        self._buf += data
+        out: list[Event] = []
+        while True:
+            i = self._buf.find(b"\n")
+            if i < 0:
+                break
+            raw = bytes(self._buf[:i])
+            del self._buf[: i + 1]
+            out += self._safe(self._line, raw, t)
+        if len(self._buf) > self.config.max_line_bytes:
+            self.problems.add(f"{self.name}: overlong line",
+                              f"{self.name}: dropped {len(self._buf)} bytes without a line end")
+            self._buf.clear()
+        return out
+
+    def _line(self, raw: bytes, t: float) -> list[Event]:
+        raw = raw.strip(b"\r \t\x00")
+        if not raw:
+            return []
+        try:
+            text = raw.decode("ascii")
+        except UnicodeDecodeError:
+            self.broken(raw, "not ASCII")
+            return []
+        events = self.parse_line(text, t)
+        if events is not None:
+            self.records_ok += 1
+            return events
+        return []
+
+    def parse_line(self, line: str, t: float) -> list[Event] | None:
+        """Events of one line, or None when the line was counted as unknown/broken."""
+        raise NotImplementedError
+
+    def unknown(self, line) -> None:
+        self.problems.add(f"{self.name}: unknown line", f"{self.name}: ignored line {str(line)[:80]!r}")
+
+    def broken(self, line, why: str) -> None:
+        self.problems.add(f"{self.name}: broken line", f"{self.name}: {why}: {str(line)[:80]!r}")
+
+
+def finite_float(text: str) -> float:
+    """float() that refuses NaN and infinities (ValueError), as device values never are."""
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"non-finite value {text!r}")
+    return v
