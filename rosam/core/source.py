@@ -70,6 +70,13 @@ class Problems:
         if len(self.messages) < self.MAX_MESSAGES:
             self.messages.append(message)
 
+    def clear(self) -> None:
+        """Forget what was counted: a source re-read from its start counts afresh. Cleared in
+        place, since the runner's stream guard holds this very object."""
+        self.counts.clear()
+        self.messages.clear()
+        self.fatal = False
+
     def __bool__(self) -> bool:
         return bool(self.counts)
 
@@ -90,12 +97,12 @@ class Source:
     def __init__(self, meta: SourceMeta, events: Iterable[Event] | None = None):
         self.meta = meta
         self.problems = Problems()
-        self._events = events
+        self._iterable = events
 
     def __iter__(self) -> Iterator[Event]:
-        if self._events is None:
+        if self._iterable is None:
             raise NotImplementedError
-        return iter(self._events)
+        return iter(self._iterable)
 
 
 @dataclass(frozen=True)

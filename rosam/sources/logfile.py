@@ -112,7 +112,7 @@ class LogSource(Source):
 
     def __iter__(self):
         # Each iteration re-reads the file; problems are counted once per iteration.
-        self.problems = type(self.problems)()
+        self.problems.clear()
         with open(self.path, "r", encoding="utf-8", errors="replace") as f:
             for lineno, line in enumerate(f, start=1):
                 if lineno < self._first_line or not line.strip():

@@ -1,0 +1,139 @@
+"""ROS 1 `.bag` and ROS 2 bags (sqlite3 or MCAP), read without ROS by the rosbags package.
+
+    bag:PATH[?range_topic=/anchor_ranges&odom_topic=/wheel_odom]
+
+Ranges come from ``sensor_msgs/Range`` (anchor id = ``header.frame_id``, a leading ``anchor_``
+dropped, as the seed names its frames ``anchor_i``) or from any message with ``range`` and
+``anchor_id`` fields (the seed's driver message: header, float64 range, uint8 anchor_id).
+Odometry comes from ``nav_msgs/Odometry``: consecutive poses become (distance, heading change)
+increments. Stamps are the messages' header stamps (the time the sensor read the value, seed
+failure case 5), falling back to the bag's receive time when a header stamp is zero. Topics
+are found by type when not named.
+"""
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+from pathlib import Path
+
+from rosam.core.errors import SourceError
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.source import Source, SourceMeta
+from rosam.core.trajectory import wrap_angle
+
+RANGE_TYPES = ("sensor_msgs/msg/Range", "sensor_msgs/Range")
+ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
+
+
+def _stamp(msg, bag_ns: int) -> float:
+    header = getattr(msg, "header", None)
+    if header is not None:
+        s = header.stamp
+        t = float(getattr(s, "sec", 0)) + 1e-9 * float(getattr(s, "nanosec", 0))
+        if t > 0.0:
+            return t
+    return bag_ns * 1e-9
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _anchor_id(msg) -> str:
+    if hasattr(msg, "anchor_id"):
+        return str(msg.anchor_id)
+    frame = str(msg.header.frame_id)
+    return frame[len("anchor_"):] if frame.startswith("anchor_") else frame
+
+
+def _is_range_type(conn) -> bool:
+    if conn.msgtype in RANGE_TYPES:
+        return True
+    # A custom driver message: recognised by its fields in the bag's own definition.
+    text = str(getattr(conn.msgdef, "data", conn.msgdef))
+    return "anchor_id" in text and "range" in text
+
+
+class BagSource(Source):
+    def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None):
+        self.path = path
+        self._range_topic, self._odom_topic = range_topic, odom_topic
+        with self._reader() as reader:
+            topics = {c.topic: c for c in reader.connections}
+            if range_topic is None:
+                found = sorted(t for t, c in topics.items() if _is_range_type(c))
+                if not found:
+                    raise SourceError(f"{path}: no range topic found (topics: {', '.join(sorted(topics)) or 'none'}); "
+                                      "name one with ?range_topic=...")
+                self._range_topic = found[0]
+            elif range_topic not in topics:
+                raise SourceError(f"{path}: no topic {range_topic} (topics: {', '.join(sorted(topics))})")
+            if odom_topic is None:
+                found = sorted(t for t, c in topics.items() if c.msgtype in ODOM_TYPES)
+                self._odom_topic = found[0] if found else None
+            elif odom_topic not in topics:
+                raise SourceError(f"{path}: no topic {odom_topic} (topics: {', '.join(sorted(topics))})")
+        super().__init__(SourceMeta(
+            name=f"bag:{path.name}", finite=True,
+            description=f"ROS bag {path.name}: ranges {self._range_topic}, odometry {self._odom_topic or 'none'}",
+        ))
+
+    @contextmanager
+    def _reader(self):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        reader = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        try:
+            reader.open()
+        except Exception as e:  # rosbags raises several types for unreadable files
+            raise SourceError(f"cannot read bag {self.path}: {e}") from None
+        try:
+            yield reader
+        finally:
+            reader.close()
+
+    def _read_events(self):
+        out = []
+        last_pose = None
+        with self._reader() as reader:
+            wanted = [c for c in reader.connections if c.topic in (self._range_topic, self._odom_topic)]
+            try:
+                for conn, bag_ns, raw in reader.messages(connections=wanted):
+                    try:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                    except Exception as e:
+                        self.problems.add("undecodable message", f"{self.path}: {conn.topic} message skipped ({e})")
+                        continue
+                    t = _stamp(msg, bag_ns)
+                    if conn.topic == self._range_topic:
+                        out.append((t, 1, RangeEvent(t, _anchor_id(msg), float(msg.range))))
+                        continue
+                    p = msg.pose.pose
+                    pose = (float(p.position.x), float(p.position.y), _yaw(p.orientation))
+                    if last_pose is not None:
+                        dx, dy = pose[0] - last_pose[0], pose[1] - last_pose[1]
+                        dh = float(wrap_angle(pose[2] - last_pose[2]))
+                        mid = last_pose[2] + 0.5 * dh
+                        # signed distance along the mid heading: reversing counts negative
+                        d = dx * math.cos(mid) + dy * math.sin(mid)
+                        out.append((t, 0, OdometryEvent(t, d, dh)))
+                    last_pose = pose
+            except Exception as e:  # a truncated bag: keep everything read before the damage
+                self.problems.add("truncated bag", f"{self.path}: reading stopped early ({e})")
+        out.sort(key=lambda r: (r[0], r[1]))
+        return [ev for _, _, ev in out]
+
+    def __iter__(self):
+        self.problems.clear()
+        return iter(self._read_events())
+
+
+def open_bag(arg, options, config) -> Source:
+    path = Path(arg)
+    if not path.exists():
+        raise SourceError(f"bag not found: {path}")
+    unknown = set(options) - {"range_topic", "odom_topic"}
+    if unknown:
+        raise SourceError(f"unknown bag option '{sorted(unknown)[0]}' (known: range_topic, odom_topic)")
+    return BagSource(path, options.get("range_topic"), options.get("odom_topic"))

@@ -1,0 +1,105 @@
+"""ROS bags (ROS 1 and ROS 2) read without ROS: written here with rosbags, read back as events."""
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
+
+from rosam.config import load_config  # noqa: E402
+from rosam.core.errors import SourceError  # noqa: E402
+from rosam.core.events import OdometryEvent, RangeEvent  # noqa: E402
+from rosam.sources import open_source  # noqa: E402
+
+ANCHOR_RANGE_MSG = "std_msgs/Header header\nfloat64 range\nuint8 anchor_id\n"
+
+
+def _stamp(ts, t):
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    return Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+
+
+def _odometry(ts, t, x, y, yaw):
+    T = ts.types
+    h = T["std_msgs/msg/Header"](stamp=_stamp(ts, t), frame_id="odom")
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+    cov = np.zeros(36)
+    twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                                         angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+    return T["nav_msgs/msg/Odometry"](
+        header=h, child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov))
+
+
+def _range(ts, t, anchor, r):
+    T = ts.types
+    h = T["std_msgs/msg/Header"](stamp=_stamp(ts, t), frame_id=f"anchor_{anchor}")
+    return T["sensor_msgs/msg/Range"](header=h, radiation_type=2, field_of_view=0.0, min_range=0.0,
+                                      max_range=100.0, range=r)
+
+
+def _path():
+    # a quarter circle of radius 5 m, 1 m/s, odometry 10 Hz, ranges 20 Hz to two anchors
+    t = np.arange(0, 7.8, 0.1)
+    yaw = t / 5.0
+    return t, 5 * np.sin(yaw), 5 * (1 - np.cos(yaw)), yaw
+
+
+def test_ros2_bag_with_sensor_msgs_range(tmp_path):
+    from rosbags.rosbag2 import Writer
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    path = tmp_path / "ros2bag"
+    t, x, y, yaw = _path()
+    with Writer(path, version=8) as w:
+        co = w.add_connection("/wheel_odom", "nav_msgs/msg/Odometry", typestore=ts)
+        cr = w.add_connection("/anchor_ranges", "sensor_msgs/msg/Range", typestore=ts)
+        for i in range(len(t)):
+            w.write(co, int(t[i] * 1e9), ts.serialize_cdr(_odometry(ts, t[i], x[i], y[i], yaw[i]), co.msgtype))
+            for a, (ax, ay) in {"0": (0, 0), "1": (5, 5)}.items():
+                r = math.hypot(x[i] - ax, y[i] - ay)
+                w.write(cr, int((t[i] + 0.05) * 1e9), ts.serialize_cdr(_range(ts, t[i] + 0.05, a, r), cr.msgtype))
+    src = open_source(f"bag:{path}", load_config())
+    events = list(src)
+    odo = [e for e in events if isinstance(e, OdometryEvent)]
+    rng = [e for e in events if isinstance(e, RangeEvent)]
+    assert len(odo) == len(t) - 1 and len(rng) == 2 * len(t)
+    assert {e.anchor for e in rng} == {"0", "1"}
+    assert sum(e.distance for e in odo) == pytest.approx(5 * yaw[-1], rel=1e-3)  # arc length
+    assert sum(e.dheading for e in odo) == pytest.approx(yaw[-1], abs=1e-6)
+    assert all(a.t <= b.t for a, b in zip(events, events[1:]))
+
+
+def test_ros1_bag_with_the_seed_driver_message(tmp_path):
+    from rosbags.rosbag1 import Writer
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts.register(get_types_from_msg(ANCHOR_RANGE_MSG, "uwb_driver/msg/AnchorRange"))
+    Msg = ts.types["uwb_driver/msg/AnchorRange"]
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    path = tmp_path / "seed.bag"
+    with Writer(path) as w:
+        c = w.add_connection("/anchor_ranges", "uwb_driver/msg/AnchorRange", typestore=ts)
+        for i in range(10):
+            m = Msg(header=Header(seq=i, stamp=Time(sec=100 + i, nanosec=0), frame_id="base_link"),
+                    range=1.0 + i, anchor_id=i % 3)
+            w.write(c, (100 + i) * 10**9, ts.serialize_ros1(m, c.msgtype))
+    src = open_source(f"bag:{path}", load_config())
+    events = list(src)
+    assert [e.anchor for e in events] == [str(i % 3) for i in range(10)]
+    assert [e.range for e in events] == [1.0 + i for i in range(10)]
+    assert events[0].t == 100.0
+
+
+def test_bag_errors(tmp_path):
+    with pytest.raises(SourceError, match="not found"):
+        open_source(f"bag:{tmp_path / 'none.bag'}", load_config())
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"not a bag at all")
+    with pytest.raises(SourceError, match="cannot read bag"):
+        open_source(f"bag:{junk}", load_config())
