@@ -62,7 +62,8 @@ def _progress(total_hint, enabled: bool):
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=total_hint, unit="s", unit_scale=False, leave=False, dynamic_ncols=True,
+    # disable=None: no bar when stderr is not a terminal (CI logs, pipes).
+    return tqdm(total=total_hint, unit="s", unit_scale=False, leave=False, dynamic_ncols=True, disable=None,
                 bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s of data [{elapsed}<{remaining}]")
 
 
