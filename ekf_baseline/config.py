@@ -1,12 +1,86 @@
-"""Settings of the reference EKF (no numpy needed to read them)."""
+"""Settings of the reference EKF (the ``[ekf]`` section; no numpy needed to read them).
+
+Every row of the seed's parameter table is here (q_xy, q_theta, R via range_sigma, the
+anchor initial covariance, the Mahalanobis gate), with the seed's values or better ones
+measured on the sim and the Plaza logs; /work/helpers/ekf_readme.md says which and why.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass
 class EKFConfig:
-    q_xy: float = 0.03
-    q_theta: float = 0.05
-    range_sigma: float = 0.1
+    # --- motion model (seed table: q_xy 0.01-0.05, q_theta 0.01-0.1) -------------------
+    # Q is defined per prediction step at predict_rate_hz (the seed predicts at a fixed 20
+    # or 50 Hz); a step of another length dt adds Q * dt * predict_rate_hz, so the filter's
+    # uncertainty grows the same whatever the odometry rate of the source.
+    q_xy: float = 0.02  # m per step
+    q_theta: float = 0.005  # rad per step
+    q_other: float = 1e-6  # variance per step on every other dimension (keeps P definite)
+    q_calibration: float = 1e-9  # variance per step on range scale/offset (they barely drift)
+    predict_rate_hz: float = 20.0
+    # Without odometry v and w are a random walk (constant-velocity model).
+    q_v: float = 0.05  # m/s per step
+    q_w: float = 0.05  # rad/s per step
+    start_sigma_xy: float = 0.01  # initial robot position sigma (m): the start pose is the frame
+    start_sigma_theta: float = 0.01  # rad
+    start_sigma_v: float = 1.0  # m/s, only matters without odometry
+    start_sigma_w: float = 0.5  # rad/s
+
+    # --- range measurement (seed table: R_range 0.0025-0.0225) -------------------------
+    range_sigma: float = 0.1  # m; R = range_sigma^2 unless a range carries its own sigma
+    # Estimate R online from the robust spread of the innovations (MAD, minus the predicted
+    # part H P H^T): the filter then runs on a ranger of unknown noise (Plaza: ~0.5 m).
+    range_sigma_adaptive: bool = True
+    range_sigma_window: int = 200  # innovations in the adaptive estimate
+    range_sigma_min: float = 0.03  # bounds of the adaptive estimate (m)
+    range_sigma_max: float = 5.0
+    distance_floor: float = 1e-6  # m; keeps the Jacobian finite at d = 0 (seed failure 2)
+
+    # --- outlier handling (seed table: gate 5.99) --------------------------------------
+    # Gate on the normalised innovation squared NIS = y^2 / S (chi-square, 1 dof): 3.84 is
+    # the 95 % point for 1 dof, 5.99 the seed's table value (95 % for 2 dof), 5-7 the
+    # seed's "soft" gate in multipath. 0 switches the gate off.
     gate: float = 5.99
+    gate_resets_after: int = 3  # consecutive rejections of one anchor -> reset its block
+    # Per-anchor median over the last N ranges (1 = off). Off by default: measured, the lag
+    # of a 5-sample median on a moving robot costs more than the gate leaves (readme).
+    median_window: int = 1
+    median_max_age_s: float = 2.0  # older ranges leave the median window
+
+    # --- anchors: three initialisation paths (seed) ------------------------------------
+    # Known anchors come from the source's metadata (with their sigma) and from `anchors`
+    # here: id -> [x, y] or [x, y, sigma]. Others are initialised by `anchor_init`:
+    #  "survey": least-squares multilateration from dead-reckoned poses and ranges, joining
+    #            the state only when well conditioned and unambiguous (delayed init);
+    #  "unknown": joins at once at a guess (anchor_guesses, else robot + range to the left)
+    #            with covariance anchor_unknown_cov (seed: up to 100).
+    anchors: dict[str, list[float]] = field(default_factory=dict)
+    known_anchor_sigma: float = 0.3  # m, for an `anchors` entry without a sigma (seed: 0.3)
+    anchor_init: str = "survey"
+    anchor_unknown_cov: float = 100.0  # m^2
+    anchor_guesses: dict[str, list[float]] = field(default_factory=dict)
+    survey_min_ranges: int = 20
+    survey_max_ranges: int = 400  # newest kept per anchor
+    survey_every: int = 5  # refit after this many new ranges to an anchor
+    survey_max_sigma: float = 0.5  # m: largest fit std accepted (well conditioned)
+    survey_ambiguity: float = 25.0  # cost gap (chi2 units) the runner-up minimum must lose by
+    survey_cov_inflation: float = 4.0  # the fit ignores pose drift; inflate its covariance
+    survey_grid: int = 60  # cells per side of the coarse search grid
+
+    # --- range calibration: z = scale * d + offset (antenna delay, clock error) --------
+    range_calibration: str = "global"  # global | per_anchor | off
+    scale_sigma0: float = 0.1  # prior sigma around 1
+    offset_sigma0: float = 0.5  # m, prior sigma around 0
+
+    # --- gauge (seed failure cases 1 and 3) --------------------------------------------
+    # Default: the start pose (from the source, small covariance) is the gauge; the first
+    # anchors are surveyed in its frame. Options: lock one anchor once it is in the state
+    # (covariance 0), and/or a weak heading observation from integrated odometry heading.
+    reference_anchor: str = ""
+    heading_sigma: float = 0.0  # rad; 0 = off
+
+    # --- numerical safety (seed failure case 2) ----------------------------------------
+    psd_check_every: int = 1  # full smallest-eigenvalue check every N updates (0 = off)
+    min_eigenvalue: float = 0.0  # below this (after symmetrising) the offending block resets
