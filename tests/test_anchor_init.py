@@ -1,0 +1,253 @@
+"""Anchor initialisation from data alone, on crafted geometries and on the real Plaza logs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rosam.smoother.anchor_init import (AnchorInit, AnchorInitializer, assess, mirror,
+                                        multilaterate, path_axis, resolve_with)
+
+ANCHOR = np.array([12.0, 7.0])
+
+
+def _ranges(rng, path, anchor=ANCHOR, noise=0.1, outlier_rate=0.0):
+    r = np.linalg.norm(path - anchor, axis=1) + rng.normal(0.0, noise, len(path))
+    bad = rng.random(len(path)) < outlier_rate
+    r[bad] += rng.uniform(1.0, 5.0, bad.sum())  # NLOS: always long
+    return r
+
+
+def _line(n=40):
+    return np.stack([np.linspace(0.0, 20.0, n), np.zeros(n)], axis=1)
+
+
+def _l_shape(n=30):
+    a = np.stack([np.linspace(0.0, 15.0, n), np.zeros(n)], axis=1)
+    b = np.stack([np.full(n, 15.0), np.linspace(0.0, 15.0, n)], axis=1)
+    return np.concatenate([a, b])
+
+
+def _circle(n=60, centre=(5.0, 0.0), radius=8.0):
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return np.stack([centre[0] + radius * np.cos(th), centre[1] + radius * np.sin(th)], axis=1)
+
+
+def _feed(init, name, path, ranges, t0=0.0):
+    out = None
+    for k, (p, r) in enumerate(zip(path, ranges)):
+        init.add(name, p, r, t0 + k)
+        out = init.try_initialize(name) or out
+    return out
+
+
+# ---------------------------------------------------------------------------- pure function
+
+def test_straight_line_keeps_both_mirror_hypotheses():
+    rng = np.random.default_rng(0)
+    path = _line()
+    hyps = multilaterate(path, _ranges(rng, path), 0.5)
+    plausible, ambiguous = assess(hyps)
+    assert ambiguous and len(plausible) == 2
+    a, b = plausible[0].xy, plausible[1].xy
+    c, axis, straight = path_axis(path)
+    assert straight < 1e-6
+    assert np.allclose(mirror(a, c, axis), b, atol=1e-3)  # symmetric about the line
+    assert {round(a[1]), round(b[1])} == {7, -7}
+    assert min(np.linalg.norm(a - ANCHOR), np.linalg.norm(b - ANCHOR)) < 0.3
+    assert abs(plausible[0].cost - plausible[1].cost) < 1e-6
+
+
+@pytest.mark.parametrize("shape", [_l_shape, _circle])
+def test_bent_path_resolves(shape):
+    rng = np.random.default_rng(1)
+    path = shape()
+    plausible, ambiguous = assess(multilaterate(path, _ranges(rng, path), 0.5))
+    assert not ambiguous and len(plausible) == 1
+    assert np.linalg.norm(plausible[0].xy - ANCHOR) < 0.3
+    assert plausible[0].inlier_fraction > 0.95
+    assert plausible[0].sigma_max_m < 0.2
+
+
+@pytest.mark.parametrize("shape", [_l_shape, _circle])
+@pytest.mark.parametrize("seed", range(5))
+def test_nlos_outliers_still_resolved(shape, seed):
+    rng = np.random.default_rng(100 + seed)
+    path = shape()
+    r = _ranges(rng, path, noise=0.1, outlier_rate=0.05)
+    r[rng.integers(0, len(r), 2)] += 3.0  # at least some outliers in every draw
+    plausible, ambiguous = assess(multilaterate(path, r, 0.5))
+    assert not ambiguous
+    assert np.linalg.norm(plausible[0].xy - ANCHOR) < 0.5
+
+
+def test_linear_solution_matches_on_clean_data():
+    from rosam.smoother.anchor_init import linear_solution
+
+    path = _circle()
+    r = np.linalg.norm(path - ANCHOR, axis=1)
+    assert np.allclose(linear_solution(path, r), ANCHOR, atol=1e-6)
+    assert linear_solution(_line(), np.linalg.norm(_line() - ANCHOR, axis=1)) is None
+
+
+def test_covariance_is_finite_and_matches_scatter():
+    """The reported covariance should be about the true scatter of the estimate (within 2x)."""
+    rng = np.random.default_rng(2)
+    path = _l_shape()
+    est, covs = [], []
+    for _ in range(60):
+        h = multilaterate(path, _ranges(rng, path, noise=0.3), 0.5)[0]
+        est.append(h.xy)
+        covs.append(h.cov)
+    scatter = np.cov(np.array(est).T)
+    mean_cov = np.mean(covs, axis=0)
+    ratio = np.trace(scatter) / np.trace(mean_cov)
+    assert 0.5 < ratio < 2.0
+
+
+def test_degenerate_inputs_give_nothing_not_nan():
+    still = np.zeros((30, 2))
+    assert multilaterate(still, np.full(30, 10.0), 0.5) == []
+    assert multilaterate(np.zeros((2, 2)), np.ones(2), 0.5) == []
+    assert multilaterate(np.zeros((0, 2)), np.zeros(0), 0.5) == []
+    path = _l_shape()
+    r = np.linalg.norm(path - ANCHOR, axis=1)
+    r[::7] = np.nan
+    r[3] = -1.0
+    hyps = multilaterate(path, r, 0.5)
+    assert hyps and all(np.all(np.isfinite(h.xy)) and np.all(np.isfinite(h.cov)) for h in hyps)
+    # mismatched lengths: nothing, no exception
+    assert multilaterate(path, r[:-1], 0.5) == []
+
+
+def test_anchor_on_the_path_line_is_finite():
+    """Anchor on the line: the mirror pair collapses into one, covariance stays finite."""
+    rng = np.random.default_rng(3)
+    path = _line()
+    anchor = np.array([30.0, 0.0])
+    hyps = multilaterate(path, _ranges(rng, path, anchor=anchor), 0.5)
+    assert hyps and np.linalg.norm(hyps[0].xy - anchor) < 2.0
+    assert np.all(np.isfinite(hyps[0].cov))
+
+
+def test_resolve_with_picks_the_true_side_once_path_bends():
+    rng = np.random.default_rng(4)
+    line = _line()
+    plausible, ambiguous = assess(multilaterate(line, _ranges(rng, line), 0.5))
+    assert ambiguous
+    path = _l_shape()
+    kept, still_ambiguous = resolve_with([h.xy for h in plausible], path, _ranges(rng, path), 0.5)
+    assert not still_ambiguous and np.linalg.norm(kept[0].xy - ANCHOR) < 0.3
+    kept, _ = resolve_with([h.xy for h in plausible], path, _ranges(rng, path), 0.5, refine=False)
+    assert kept[0].xy[1] > 0
+
+
+# ---------------------------------------------------------------------------- accumulator
+
+def test_initializer_line_then_turn():
+    rng = np.random.default_rng(5)
+    init = AnchorInitializer()
+    line = _line()
+    assert _feed(init, "a", line, _ranges(rng, line)) is None  # ambiguous -> None
+    amb = init.try_initialize("a", allow_ambiguous=True)
+    assert isinstance(amb, AnchorInit) and amb.ambiguous and len(amb.hypotheses) == 2
+    turn = np.stack([np.full(20, 20.0), np.linspace(0.5, 10.0, 20)], axis=1)
+    res = _feed(init, "a", turn, _ranges(rng, turn), t0=100.0)
+    assert res is not None and not res.ambiguous
+    assert np.linalg.norm(res.xy - ANCHOR) < 0.3
+    assert res.n_used <= init.max_window
+    assert np.all(np.isfinite(res.cov)) and res.cov.shape == (2, 2)
+    assert init.try_initialize("a") is res  # sticky once resolved
+
+
+def test_initializer_circle_resolves_with_outliers():
+    rng = np.random.default_rng(6)
+    init = AnchorInitializer()
+    path = _circle(n=80)
+    res = _feed(init, "b", path, _ranges(rng, path, outlier_rate=0.05))
+    assert res is not None and np.linalg.norm(res.xy - ANCHOR) < 0.5
+    assert res.inlier_fraction > 0.85 and res.rms_residual_m < 0.3
+
+
+def test_initializer_stationary_robot_gives_none():
+    rng = np.random.default_rng(7)
+    init = AnchorInitializer()
+    still = np.tile([[3.0, 4.0]], (100, 1)) + rng.normal(0.0, 0.01, (100, 2))
+    assert _feed(init, "c", still, _ranges(rng, still)) is None
+    assert init.try_initialize("c", allow_ambiguous=True) is None
+    assert init.try_initialize("never-seen") is None
+
+
+def test_initializer_ignores_bad_values_and_bounds_window():
+    rng = np.random.default_rng(8)
+    init = AnchorInitializer(max_window=50)
+    init.add("d", np.array([np.nan, 0.0]), 5.0, 0.0)
+    init.add("d", np.zeros(2), float("nan"), 0.0)
+    init.add("d", np.zeros(2), -2.0, 0.0)
+    init.add("d", "junk", 1.0, 0.0)
+    assert init.rejected == 4
+    path = _circle(n=400)
+    res = _feed(init, "d", path, _ranges(rng, path))
+    assert len(init.batch("d")[2]) <= 50 + 1
+    assert res is not None and np.linalg.norm(res.xy - ANCHOR) < 0.3
+
+
+def test_initializer_recomputes_only_every_k():
+    rng = np.random.default_rng(9)
+    init = AnchorInitializer(recompute_every=5)
+    line = _line(60)
+    _feed(init, "e", line, _ranges(rng, line))
+    # 60 ranges, the first solve at min_ranges, then one per 5 new ranges
+    assert init.solves <= 1 + (60 - init.min_ranges) // 5 + 1
+
+
+# ---------------------------------------------------------------------------- real data
+
+def _plaza_window(name, seconds):
+    pytest.importorskip("gtsam")  # the logs ship inside the gtsam wheel
+    from rosam.core.events import OdometryEvent, RangeEvent
+    from rosam.deadreckoning import integrate_odometry
+    from rosam.sources import open_source
+
+    src = open_source(name, None)
+    pose = np.array(src.meta.start_pose, dtype=float)
+    rows, t0 = [], None
+    for ev in src:
+        t0 = ev.t if t0 is None else t0
+        if ev.t - t0 > seconds:
+            break
+        if isinstance(ev, OdometryEvent):
+            pose = integrate_odometry(pose, ev.distance, ev.dheading)
+        elif isinstance(ev, RangeEvent):
+            rows.append((ev.t, ev.anchor, ev.range, pose[:2].copy()))
+    return src.meta.ground_truth, rows
+
+
+@pytest.mark.parametrize("name,seconds", [("plaza1", 120.0), ("plaza2", 60.0)])
+def test_plaza_every_beacon_initialised_on_the_right_side(name, seconds):
+    """Initialise every beacon online from dead reckoning and raw (uncalibrated, ~7 % long)
+    ranges; compare with the truth after aligning the DR window to GT (test only)."""
+    from rosam.metrics import align_rigid_2d
+
+    gt, rows = _plaza_window(name, seconds)
+    init = AnchorInitializer()
+    found = {}
+    for t, a, r, xy in rows:
+        init.add(a, xy, r, t)
+        if a not in found:
+            res = init.try_initialize(a)
+            if res is not None:
+                found[a] = res
+    t = np.array([r[0] for r in rows])
+    dr = np.array([r[3] for r in rows])
+    T = align_rigid_2d(dr, gt.trajectory.positions_at(t))
+    errs = {a: float(np.linalg.norm(T.apply(found[a].xy[None])[0] - np.asarray(gt.anchors[a])))
+            for a in found}
+    print(name, {a: round(e, 2) for a, e in sorted(errs.items())})
+    assert set(found) == set(gt.anchors)
+    # Uncalibrated ranges bias the fit outward by up to ~7 % of 20-70 m: several metres is
+    # expected here (the smoother's calibrated batch solve removes it); a mirror or wrong
+    # minimum would be tens of metres off.
+    assert max(errs.values()) < 8.0
+    assert all(np.all(np.isfinite(f.cov)) for f in found.values())
