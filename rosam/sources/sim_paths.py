@@ -1,0 +1,165 @@
+"""Closed paths for the simulated robot, and the time law that drives along them.
+
+A trajectory family gives a closed control polygon in the field; it is smoothed by corner
+cutting (Chaikin, i.e. a quadratic B-spline: no overshoot, continuous heading, as a
+differential-drive robot needs), resampled at a fixed arc-length step, and driven at a
+constant speed that slows down in tight turns so the turn rate stays bounded. The robot
+laps the closed path for the whole run, so every run ends near where it started and the
+loop-closure indicator applies.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FAMILIES = ("s", "zigzag", "loop", "lawnmower", "random")
+
+_STEP_M = 0.02  # arc-length resampling step
+
+
+def _lissajous_s(field: float, margin: float) -> np.ndarray:
+    """An S across the field and its mirror back (a 1:2 Lissajous figure-eight): it runs
+    between the anchors and around every corner, so each anchor is seen from several sides
+    (no mirror ambiguity) and the robot turns both ways (heading is observable)."""
+    u = np.linspace(0.0, 2.0 * np.pi, 2000, endpoint=False)
+    c, a, b = field / 2.0, field / 2.0 + margin, field / 2.0 + margin / 2.0
+    return np.column_stack([c + a * np.sin(u), c + b * np.sin(2.0 * u)])
+
+
+def _zigzag(field: float, margin: float, teeth: int = 3) -> np.ndarray:
+    """Zig-zag across the field, then back with the opposite phase (a braid)."""
+    n = 2 * teeth + 1
+    x = np.linspace(-margin, field + margin, n)
+    lo, hi = -margin / 2.0, field + margin / 2.0
+    forward = np.column_stack([x, np.where(np.arange(n) % 2 == 0, lo, hi)])
+    back = np.column_stack([x[::-1], np.where(np.arange(n) % 2 == 0, hi, lo)])
+    return np.vstack([forward, back[1:-1]])
+
+
+def _loop(field: float, margin: float) -> np.ndarray:
+    """An ellipse around all anchors: each anchor is seen from every side."""
+    u = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
+    c, a = field / 2.0, field / 2.0 + margin
+    return np.column_stack([c + a * np.cos(u), c + 0.8 * a * np.sin(u)])
+
+
+def _lawnmower(field: float, margin: float, lanes: int) -> np.ndarray:
+    """Back-and-forth lanes across the field, then back to the start along the outside.
+    An even lane count makes the last lane end on the start side."""
+    lanes = max(2, lanes if lanes > 0 else 6)
+    lanes += lanes % 2
+    ys = np.linspace(0.0, field, lanes)
+    pts = []
+    for i, y in enumerate(ys):
+        xs = (-margin, field + margin) if i % 2 == 0 else (field + margin, -margin)
+        pts += [(xs[0], y), (xs[1], y)]
+    pts += [(-2.0 * margin, field + margin / 2.0), (-2.0 * margin, -margin / 2.0)]
+    return np.array(pts, dtype=float)
+
+
+def _random(field: float, margin: float, waypoints: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(-margin, field + margin, size=(max(3, waypoints), 2))
+
+
+def _chaikin_closed(p: np.ndarray, iterations: int) -> np.ndarray:
+    for _ in range(iterations):
+        q = np.roll(p, -1, axis=0)
+        p = np.stack([0.75 * p + 0.25 * q, 0.25 * p + 0.75 * q], axis=1).reshape(-1, 2)
+    return p
+
+
+def control_polygon(family: str, field: float, margin: float, lanes: int, waypoints: int,
+                    rng: np.random.Generator) -> np.ndarray:
+    if family == "s":
+        return _lissajous_s(field, margin)
+    if family == "zigzag":
+        return _chaikin_closed(_zigzag(field, margin), 6)
+    if family == "loop":
+        return _loop(field, margin)
+    if family == "lawnmower":
+        return _chaikin_closed(_lawnmower(field, margin, lanes), 6)
+    if family == "random":
+        return _chaikin_closed(_random(field, margin, waypoints, rng), 6)
+    raise ValueError(f"unknown trajectory family '{family}'")
+
+
+@dataclass
+class LoopPath:
+    """A closed path resampled at fixed arc length, with its time law for one lap.
+
+    ``s``, ``x``, ``y``, ``heading`` have N+1 samples, the last closing the loop
+    (heading unwrapped, so it ends at the start heading plus the lap's total turn);
+    ``lap_t`` is the time at which each sample is reached during one lap.
+    """
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray
+    lap_t: np.ndarray
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def lap_time(self) -> float:
+        return float(self.lap_t[-1])
+
+    @property
+    def lap_turn(self) -> float:
+        return float(self.heading[-1] - self.heading[0])
+
+    def poses_at(self, t: np.ndarray) -> np.ndarray:
+        """True (x, y, heading) at times ``t`` (heading unwrapped across laps)."""
+        t = np.asarray(t, dtype=float)
+        lap = np.floor(t / self.lap_time)
+        tau = t - lap * self.lap_time
+        s = np.interp(tau, self.lap_t, self.s)
+        return np.column_stack([
+            np.interp(s, self.s, self.x),
+            np.interp(s, self.s, self.y),
+            np.interp(s, self.s, self.heading) + lap * self.lap_turn,
+        ])
+
+    def positions_at(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        tau = t - np.floor(t / self.lap_time) * self.lap_time
+        s = np.interp(tau, self.lap_t, self.s)
+        return np.column_stack([np.interp(s, self.s, self.x), np.interp(s, self.s, self.y)])
+
+
+def _resample_closed(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    closed = np.vstack([p, p[:1]])
+    seg = np.hypot(*np.diff(closed, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(16, int(np.ceil(cum[-1] / _STEP_M)))
+    s = np.linspace(0.0, cum[-1], n + 1)
+    xy = np.column_stack([np.interp(s, cum, closed[:, 0]), np.interp(s, cum, closed[:, 1])])
+    return s, xy
+
+
+def _smooth_periodic(v: np.ndarray, width: int) -> np.ndarray:
+    if width <= 1:
+        return v
+    k = np.ones(width) / width
+    padded = np.concatenate([v[-width:], v, v[:width]])
+    return np.convolve(padded, k, mode="same")[width:-width]
+
+
+def build_path(polygon: np.ndarray, speed: float, max_turn_rate: float) -> LoopPath:
+    """Resample, compute heading and curvature, and time one lap at ``speed`` capped so that
+    speed * curvature never exceeds ``max_turn_rate`` (a robot slows down in tight turns)."""
+    s, xy = _resample_closed(polygon)
+    pts = xy[:-1]
+    d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)  # periodic central difference
+    head = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    closing = (np.arctan2(d[0, 1], d[0, 0]) - head[-1] + np.pi) % (2 * np.pi) - np.pi
+    head = np.concatenate([head, [head[-1] + closing]])
+    ds = np.diff(s)
+    curvature = np.abs(np.diff(head)) / ds
+    curvature = _smooth_periodic(curvature, max(1, int(round(0.3 / _STEP_M))))
+    v = np.minimum(speed, max_turn_rate / np.maximum(curvature, 1e-9))
+    lap_t = np.concatenate([[0.0], np.cumsum(ds / v)])
+    return LoopPath(s=s, x=xy[:, 0], y=xy[:, 1], heading=head, lap_t=lap_t)

@@ -1,0 +1,206 @@
+"""The seeded simulator: well-formed streams, exact replay, options, and the statistics each
+scenario promises (noise level, NLOS rate, dropouts, rates)."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from rosam.config import Config
+from rosam.core.errors import SourceError
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.sources import open_source
+from rosam.sources.sim import SCENARIOS, list_scenarios, open_sim
+from rosam.sources.sim_config import SimConfig
+
+SHORT = {"duration_s": "30"}
+
+
+def split(events):
+    odom = [e for e in events if isinstance(e, OdometryEvent)]
+    ranges = [e for e in events if isinstance(e, RangeEvent)]
+    return odom, ranges
+
+
+def range_errors(src, ranges):
+    """measured - true range, with truth interpolated at the range stamps."""
+    gt = src.meta.ground_truth
+    t = np.array([r.t for r in ranges])
+    pos = gt.trajectory.positions_at(t)
+    anchors = np.array([gt.anchors[r.anchor] for r in ranges])
+    true = np.hypot(*(pos - anchors).T)
+    return np.array([r.range for r in ranges]) - true
+
+
+@pytest.mark.parametrize("name", sorted(set(SCENARIOS) - {"long"}))
+def test_every_scenario_is_well_formed_and_time_ordered(name):
+    src = open_sim(name, SHORT, Config())
+    events = list(src)
+    assert src.meta.name == f"sim:{name}?duration_s=30"
+    ts = [e.t for e in events]
+    assert all(a <= b for a, b in zip(ts, ts[1:]))
+    assert ts[0] >= 0.0 and ts[-1] <= 30.0
+    ids = set(src.meta.ground_truth.anchors)
+    for e in events:
+        assert math.isfinite(e.t)
+        if isinstance(e, RangeEvent):
+            assert e.anchor in ids and math.isfinite(e.range) and e.range >= 0.0
+        else:
+            assert math.isfinite(e.distance) and math.isfinite(e.dheading)
+    assert src.meta.start_pose == tuple(src.meta.ground_truth.trajectory.poses[0])
+
+
+def test_default_scenario_is_the_seeds_setup():
+    src = open_source("sim", Config())
+    assert src.meta.name == "sim:default"
+    assert src.meta.ground_truth.anchors == {"0": (0.0, 0.0), "1": (5.0, 0.0), "2": (0.0, 5.0), "3": (5.0, 5.0)}
+    odom, ranges = split(list(src))
+    duration = 120.0
+    assert len(odom) == pytest.approx(10 * duration, abs=2)
+    for a in "0123":
+        assert sum(r.anchor == a for r in ranges) == pytest.approx(20 * duration, abs=2)
+    err = range_errors(src, ranges)
+    assert abs(err.mean()) < 0.01 and err.std() == pytest.approx(0.08, rel=0.05)
+    # the run ends where it started (loop closure applies) and the path excites every anchor
+    traj = src.meta.ground_truth.trajectory
+    assert np.hypot(*(traj.xy[-1] - traj.xy[0])) < 0.05
+    for ax, ay in src.meta.ground_truth.anchors.values():
+        assert np.hypot(traj.xy[:, 0] - ax, traj.xy[:, 1] - ay).min() < 1.5
+
+
+def test_odometry_integrates_to_the_truth_and_noise_is_realistic():
+    from rosam.deadreckoning import integrate_odometry
+
+    noiseless = {k: 0 for k in ("odom_dist_noise", "odom_dist_floor", "odom_heading_noise",
+                                "odom_heading_per_m", "odom_heading_floor")}
+    for options, lo, hi in ((noiseless, 0.0, 0.01), ({}, 0.02, 2.0)):
+        src = open_sim(None, {k: str(v) for k, v in options.items()}, Config())
+        pose = np.array(src.meta.start_pose)
+        for e in src:
+            if isinstance(e, OdometryEvent):
+                pose = integrate_odometry(pose, e.distance, e.dheading)
+        end = src.meta.ground_truth.trajectory.xy[-1]
+        assert lo <= np.hypot(*(pose[:2] - end)) <= hi
+
+
+def test_same_seed_same_events_and_replay_is_exact():
+    a = open_sim("nlos", {"time_jitter_s": "0.01", "burst_rate": "0.05", **SHORT}, Config())
+    b = open_sim("nlos", {"time_jitter_s": "0.01", "burst_rate": "0.05", **SHORT}, Config())
+    first = list(a)
+    assert first == list(a) == list(b)
+    c = open_sim("nlos", {"seed": "1", **SHORT}, Config())
+    assert list(c) != first
+
+
+def test_config_section_is_the_base_and_options_override_the_scenario():
+    cfg = Config()
+    cfg.sim = SimConfig(seed=5, range_sigma=0.2, scenario="bias")
+    src = open_source("sim", cfg)
+    s = src.meta.extra["settings"]
+    assert src.meta.name == "sim:bias" and s["seed"] == 5 and s["range_sigma"] == 0.2 and s["range_scale"] == 1.05
+    src = open_source("sim:bias?range_scale=1.1&n_anchors=16&layout=grid&odometry=false", cfg)
+    s = src.meta.extra["settings"]
+    assert s["range_scale"] == 1.1 and s["n_anchors"] == 16 and s["odometry"] is False
+    assert len(src.meta.ground_truth.anchors) == 16
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("sim?nosuch=1", "unknown sim option 'nosuch'"),
+    ("sim?n_anchors=many", "must be an integer"),
+    ("sim?range_sigma=abc", "must be a number"),
+    ("sim?odometry=maybe", "true or false"),
+    ("sim?layout=hexagon", "layout must be one of"),
+    ("sim?trajectory=spiral", "trajectory must be one of"),
+    ("sim?dropout=1.5", "dropout"),
+    ("sim?duration_s=-1", "duration_s"),
+    ("sim?range_sigma=nan", "finite"),
+    ("sim:nosuch", "unknown sim scenario 'nosuch'"),
+    ("sim?scenario=nlos", "sim:NAME"),
+])
+def test_bad_option_is_a_clear_source_error(spec, words):
+    with pytest.raises(SourceError, match=words.replace("(", r"\(")):
+        open_source(spec, Config())
+
+
+def test_nlos_outliers_are_positive_at_the_set_rate():
+    src = open_sim("nlos", {"duration_s": "60"}, Config())
+    _, ranges = split(list(src))
+    err = range_errors(src, ranges)
+    outliers = err > 0.5  # 6 sigma of the Gaussian noise; NLOS bias is at least 1 m
+    assert outliers.mean() == pytest.approx(0.05, abs=0.01)
+    assert err[outliers].min() > 0.6 and err[outliers].max() < 5.0 + 0.5
+    assert (err < -0.5).sum() == 0
+
+
+def test_range_scale_and_offset_are_applied():
+    src = open_sim("bias", SHORT, Config())
+    _, ranges = split(list(src))
+    gt = src.meta.ground_truth
+    t = np.array([r.t for r in ranges])
+    true = np.hypot(*(gt.trajectory.positions_at(t) - np.array([gt.anchors[r.anchor] for r in ranges])).T)
+    scale, offset = np.polyfit(true, [r.range for r in ranges], 1)
+    assert scale == pytest.approx(1.05, abs=0.01) and offset == pytest.approx(0.3, abs=0.03)
+
+
+def test_dropouts_reduce_the_range_count():
+    full = split(list(open_sim(None, SHORT, Config())))[1]
+    some = split(list(open_sim(None, {"dropout": "0.3", **SHORT}, Config())))[1]
+    assert len(some) / len(full) == pytest.approx(0.7, abs=0.03)
+    bursts = split(list(open_sim(None, {"burst_rate": "0.1", "burst_s": "2", **SHORT}, Config())))[1]
+    assert len(bursts) < 0.95 * len(full)
+    # an outage silences one anchor for a while: some gap far longer than the 0.05 s period
+    gaps = max(np.diff([r.t for r in bursts if r.anchor == a]).max() for a in "0123")
+    assert gaps > 0.5
+
+
+def test_time_jitter_keeps_time_order():
+    events = list(open_sim(None, {"time_jitter_s": "0.2", "duration_s": "150"}, Config()))
+    ts = [e.t for e in events]
+    assert all(a <= b for a, b in zip(ts, ts[1:]))
+    assert len(split(events)[1]) == 150 * 80
+
+
+def test_noodom_has_no_odometry():
+    odom, ranges = split(list(open_sim("noodom", SHORT, Config())))
+    assert not odom and ranges
+
+
+def test_known_anchors_are_in_meta_perturbed_by_sigma():
+    src = open_sim("known", SHORT, Config())
+    known = src.meta.known_anchors
+    assert [k.id for k in known] == ["0", "1", "2", "3"] and all(k.sigma == 0.1 for k in known)
+    err = [math.hypot(k.x - src.meta.ground_truth.anchors[k.id][0], k.y - src.meta.ground_truth.anchors[k.id][1])
+           for k in known]
+    assert 0 < max(err) < 0.5
+    assert open_sim("default", SHORT, Config()).meta.known_anchors == []
+
+
+@pytest.mark.parametrize("n, layout", [(16, "grid"), (64, "grid"), (9, "random"), (8, "square")])
+def test_many_anchors(n, layout):
+    src = open_sim(None, {"n_anchors": str(n), "layout": layout, "field_size": "20", "duration_s": "5"}, Config())
+    assert len(src.meta.ground_truth.anchors) == n
+    _, ranges = split(list(src))
+    assert {r.anchor for r in ranges} == {str(i) for i in range(n)}
+    assert len(set(src.meta.ground_truth.anchors.values())) == n
+
+
+def test_rates_follow_the_options():
+    odom, ranges = split(list(open_sim(None, {"odom_rate": "50", "range_rate": "5", **SHORT}, Config())))
+    assert len(odom) == 50 * 30 + 1 and len(ranges) == 5 * 4 * 30
+
+
+def test_long_streams_lazily():
+    src = open_source("sim:long", Config())
+    assert src.meta.extra["settings"]["duration_s"] == 19330.0
+    assert len(src.meta.ground_truth.trajectory) == 193301
+    first = list(itertools.islice(iter(src), 1000))
+    assert len(first) == 1000 and first[-1].t < 120.0
+    assert not isinstance(src._generate(), list)
+
+
+def test_list_scenarios_has_a_line_for_each():
+    scenarios = list_scenarios()
+    assert {"default", "nlos", "dropouts", "bias", "noodom", "loop", "lawnmower", "random", "known", "long"} <= set(scenarios)
+    assert all(desc and "\n" not in desc for desc in scenarios.values())
