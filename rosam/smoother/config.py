@@ -6,6 +6,44 @@ from dataclasses import dataclass
 
 @dataclass
 class SmootherConfig:
+    # Window: poses older than lag_s are marginalised (inf or <= 0 keeps every pose: full iSAM2).
     lag_s: float = 10.0
+    # Keyframes: a pose variable every keyframe_s of data (or keyframe_m driven, whichever
+    # first); the odometry between is composed into one factor with its noise grown.
+    keyframe_s: float = 1.0
+    keyframe_m: float = 2.0
+    # Range measurement model: z = scale * distance + offset + noise.
     range_sigma: float = 0.5
-    robust_kernel: str = "huber"
+    robust_kernel: str = "huber"  # huber | tukey | cauchy | none
+    robust_k: float = 1.345  # kernel width in sigmas
+    gate_sigma: float = 4.0  # innovation gate |y| / sqrt(S) before a range factor is added
+    gate_after_s: float = 5.0  # gate only once the anchor has been in the graph this long
+    # Odometry noise (variance grows with the motion: a random walk per metre and per radian).
+    odom_sigma_xy_per_sqrt_m: float = 0.05
+    odom_sigma_theta_per_sqrt_m: float = 0.01
+    odom_sigma_theta_per_sqrt_rad: float = 0.05
+    odom_sigma_floor: float = 1e-3
+    # Without odometry: a random-walk motion prior between poses (m / sqrt(s)).
+    random_walk_sigma: float = 1.0
+    no_odometry_after_s: float = 2.0
+    # Gauge: the first pose is the frame.
+    first_pose_sigma_xy: float = 0.01
+    first_pose_sigma_theta: float = 0.01
+    # Range self-calibration (weak priors at scale 1 and offset 0).
+    calibrate: bool = True
+    per_anchor_calibration: bool = False
+    scale_prior_sigma: float = 0.2
+    offset_prior_sigma: float = 1.0
+    # Anchor initialisation from data (robust multilateration over dead-reckoned poses).
+    init_min_ranges: int = 12
+    init_min_anchors: int = 3  # start the incremental phase once this many are initialised
+    init_max_wait_s: float = 60.0  # ... or after this long with at least one
+    anchor_init_sigma_floor: float = 0.5
+    # iSAM2
+    relinearize_threshold: float = 0.05
+    relinearize_skip: int = 1
+    # The online estimate's covariance: the latest keyframe's marginal, recomputed every
+    # cov_every updates and grown by the odometry since in between (keeps estimate() cheap).
+    cov_every: int = 10
+    # Final refinement (batch Levenberg-Marquardt over the whole log).
+    refine_max_iterations: int = 100

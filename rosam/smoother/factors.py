@@ -1,0 +1,104 @@
+"""Factors of the range-only graph: a range with self-calibration, odometry, priors.
+
+The range factor: z = s * |t_k + R_k d - a| + b, on keyframe pose k (Pose2), anchor a
+(Point2) and calibration c = (s, b) (a 2-vector), where d is the sensor's offset from the
+keyframe (the partial odometry composed from the keyframe to the range's time, treated as
+exact and its uncertainty folded into the range noise).
+
+Why a CustomFactor: gtsam's native RangeFactorWithTransformBias2D models z = |.| + b (an
+offset key, no scale), so a scale needs either this Python factor or pre-scaling the ranges
+by a scale estimated outside the graph (re-linearised by hand, biased while it converges).
+Measured on this machine (scripts/bench_smoother.py --factor-cost): about 11 us per
+linearisation for this factor against 0.4-0.9 us native; iSAM2 only re-linearises the few
+range factors in the window whose variables moved, so the per-update price is tens of
+microseconds, small beside the solver's own cost, and the model stays exact.
+"""
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+
+def range_error_and_jacobians(pose, anchor, calib, offset, z):
+    """Error and Jacobians (1x3 pose in gtsam's tangent, 1x2 anchor, 1x2 calibration)."""
+    x, y, th = pose
+    c, s_ = math.cos(th), math.sin(th)
+    dx, dy = offset
+    px = x + c * dx - s_ * dy
+    py = y + s_ * dx + c * dy
+    ex, ey = px - anchor[0], py - anchor[1]
+    r = math.hypot(ex, ey)
+    scale, bias = calib
+    err = scale * r + bias - z
+    if r < 1e-9:  # on top of the anchor: the direction is undefined, any unit vector will do
+        ux, uy = 1.0, 0.0
+    else:
+        ux, uy = ex / r, ey / r
+    # d p / d(vx, vy, w) = R [I | perp(d)] with perp(d) = (-dy, dx).
+    gx = ux * c + uy * s_
+    gy = -ux * s_ + uy * c
+    Hp = np.array([[scale * gx, scale * gy, scale * (-gx * dy + gy * dx)]])
+    Ha = np.array([[-scale * ux, -scale * uy]])
+    Hc = np.array([[r, 1.0]])
+    return err, Hp, Ha, Hc
+
+
+def calibrated_range_factor(pose_key, anchor_key, calib_key, offset, z, noise) -> gtsam.CustomFactor:
+    off = (float(offset[0]), float(offset[1]))
+    z = float(z)
+
+    def error(this, values, H):
+        p = values.atPose2(pose_key)
+        a = values.atPoint2(anchor_key)
+        cal = values.atVector(calib_key)
+        e, Hp, Ha, Hc = range_error_and_jacobians((p.x(), p.y(), p.theta()), a, cal, off, z)
+        if H is not None:
+            H[0], H[1], H[2] = Hp, Ha, Hc
+        return np.array([e])
+
+    return gtsam.CustomFactor(noise, [pose_key, anchor_key, calib_key], error)
+
+
+def fixed_range_factor(pose_key, anchor_key, offset, z, noise, scale=1.0, bias=0.0):
+    """Without calibration: gtsam's native factor on the pre-corrected range."""
+    return gtsam.RangeFactorWithTransform2D(pose_key, anchor_key, (float(z) - bias) / scale, noise,
+                                            gtsam.Pose2(float(offset[0]), float(offset[1]), 0.0))
+
+
+def robust(noise, kernel: str, k: float):
+    kernel = kernel.lower()
+    if kernel in ("none", "gaussian", ""):
+        return noise
+    m = gtsam.noiseModel.mEstimator
+    est = {"huber": m.Huber, "tukey": m.Tukey, "cauchy": m.Cauchy}.get(kernel)
+    if est is None:
+        raise ValueError(f"unknown robust kernel '{kernel}' (huber, tukey, cauchy, none)")
+    return gtsam.noiseModel.Robust.Create(est.Create(k), noise)
+
+
+def range_noise(sigma: float, kernel: str, k: float):
+    return robust(gtsam.noiseModel.Isotropic.Sigma(1, sigma), kernel, k)
+
+
+def gaussian(cov: np.ndarray):
+    cov = np.asarray(cov, dtype=float)
+    cov = 0.5 * (cov + cov.T) + np.eye(len(cov)) * 1e-12
+    return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+
+def between_factor(k1, k2, rel, cov) -> gtsam.BetweenFactorPose2:
+    return gtsam.BetweenFactorPose2(k1, k2, gtsam.Pose2(*map(float, rel)), gaussian(cov))
+
+
+def pose_prior(key, pose, cov) -> gtsam.PriorFactorPose2:
+    return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose)), gaussian(cov))
+
+
+def anchor_prior(key, xy, cov) -> gtsam.PriorFactorPoint2:
+    return gtsam.PriorFactorPoint2(key, np.asarray(xy, dtype=float), gaussian(cov))
+
+
+def calib_prior(key, value, cov) -> gtsam.PriorFactorVector:
+    return gtsam.PriorFactorVector(key, np.asarray(value, dtype=float), gaussian(cov))

@@ -1,0 +1,612 @@
+"""The sliding-window iSAM2 range-only SLAM smoother (the ``rosam`` estimator).
+
+Life of a run:
+
+1. Start-up: keyframes are dead-reckoned from odometry; every range is fed, with the
+   dead-reckoned sensor position, to the AnchorInitializer. Once enough anchors are fixed
+   (``init_min_anchors``, or one after ``init_max_wait_s``), one batch Levenberg-Marquardt
+   solves that first window (poses, anchors, range calibration) and seeds the smoother.
+2. Incremental: gtsam's IncrementalFixedLagSmoother (iSAM2 inside) gets one update per
+   keyframe: the composed odometry factor and the (gated) range factors since the last one.
+   Poses older than ``lag_s`` are marginalised; anchors and calibration are re-stamped at
+   every update so they never leave the window. Anchors first seen later join when the
+   initialiser fixes them, with their buffered ranges that still hang on window poses.
+3. End: ``final_trajectory`` gives every odometry time's pose from the last estimate of its
+   keyframes (marginalised keyframes keep theirs); ``refine`` solves the whole log in one
+   batch from there and updates anchors and calibration.
+
+Gauge: a prior on the first pose (the start pose given, else the origin) fixes the frame.
+Without known anchors ranges observe no global translation or rotation; that prior is all
+that fixes them (and the metrics align rigidly for that reason). Known anchors, when given,
+get priors with their stated sigma and tie the frame to theirs.
+
+Ranges are held until the next odometry event so the sensor position at the range's time is
+interpolated along that step; the range factor then hangs on the latest keyframe with that
+offset (the partial odometry), its uncertainty folded into the range sigma.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import gtsam
+import numpy as np
+
+from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats, RangeCalibration
+from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.source import EstimatorContext
+from rosam.core.trajectory import Trajectory
+
+from . import factors as F
+from .anchor_init import AnchorInitializer
+from .config import SmootherConfig
+from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between, finite_values,
+                    levenberg_marquardt, range_factor)
+from .motion import (Increment, MotionNoise, adjoint, between_many, compose, compose_many,
+                     interpolate_relative, inverse, odometry_step)
+
+# Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
+# C++ exceptions arrive as RuntimeError; a key without value as ValueError / IndexError.
+SOLVER_ERRORS = (RuntimeError, ValueError, IndexError, OverflowError, ArithmeticError)
+
+_DEFAULT_WINDOW_POSE_COV = np.diag([0.3 ** 2, 0.3 ** 2, 0.05 ** 2])
+_LOCKOUT = 8  # consecutive gate rejections of one anchor after which a range is let through
+
+
+class Smoother:
+    name = "rosam"
+
+    def __init__(self, config: SmootherConfig | None = None, context: EstimatorContext | None = None):
+        self.cfg = cfg = config or SmootherConfig()
+        context = context or EstimatorContext()
+        self.stats = EstimatorStats()
+        self.stats.extra.update(keyframes=0, updates=0, anchors_initialised=0, internal_errors=0)
+        self._start = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
+        self._known = {a.id: a for a in context.known_anchors}
+        self._lag = cfg.lag_s if (cfg.lag_s and cfg.lag_s > 0 and math.isfinite(cfg.lag_s)) else 1e12
+        self._motion = MotionNoise(cfg.odom_sigma_xy_per_sqrt_m, cfg.odom_sigma_theta_per_sqrt_m,
+                                   cfg.odom_sigma_theta_per_sqrt_rad, cfg.odom_sigma_floor)
+        self._noise = NoiseCache(cfg.robust_kernel, cfg.robust_k)
+        F.robust(gtsam.noiseModel.Isotropic.Sigma(1, 1.0), cfg.robust_kernel, cfg.robust_k)  # bad name: fail now
+        self._init = AnchorInitializer(min_ranges=cfg.init_min_ranges, robust_scale_m=cfg.range_sigma)
+        # keyframes
+        self._kf_t: list[float] = []
+        self._kf_pose: list[np.ndarray] = []
+        self._inc = Increment()
+        self._t0: float | None = None
+        self._t_last: float | None = None
+        self._t_odo: float | None = None
+        self._range_only = False
+        self._pending: list[RangeEvent] = []
+        # (t, keyframe, relative pose) at every odometry event, for the final trajectory
+        self._track_t: list[float] = []
+        self._track_k: list[int] = []
+        self._track_rel: list[tuple[float, float, float]] = []
+        # the graph's contents as records (for recovery and refine)
+        self._betweens: list[BetweenRecord] = []
+        self._ranges: list[RangeRecord] = []
+        self._buffer: dict[str, list[RangeRecord]] = {}
+        self._anchor_index: dict[str, int] = {}
+        self._anchor_xy: dict[str, np.ndarray] = {}
+        self._anchor_cov: dict[str, np.ndarray] = {}
+        self._anchor_since: dict[str, float] = {}
+        self._anchor_prior: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._rejects_in_row: dict[str, int] = {}
+        self._calib: dict[int, np.ndarray] = {}
+        self._calib_cov: dict[int, np.ndarray] = {}
+        # incremental phase
+        self._isam = None
+        self._phase = "startup"
+        self._new = self._fresh_batch()
+        self._window_lo = 0
+        self._kf_cov: np.ndarray | None = None
+        self._kf_cov_index = -1
+        self._anchors_out: dict[str, AnchorEstimate] = {}
+        self._refined = False
+        self._good_ranges = 0  # ranges in the graph at the last successful update
+        self._refine_only: list[RangeRecord] = []  # buffered ranges on keyframes already marginalised
+
+    # ------------------------------------------------------------------ protocol
+    def process(self, event: Event) -> None:
+        if self._t_last is not None and event.t < self._t_last:
+            self.stats.events_dropped += 1
+            return
+        try:
+            if self._t0 is None:
+                self._t0 = event.t
+            if isinstance(event, OdometryEvent):
+                self._on_odometry(event)
+            elif isinstance(event, RangeEvent):
+                self._on_range(event)
+            self._t_last = event.t
+        except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
+            self._internal_error(e)
+
+    def estimate(self) -> Estimate | None:
+        if not self._kf_pose:
+            return None
+        pose = compose(self._kf_pose[-1], self._inc.pose)
+        if not np.all(np.isfinite(pose)):
+            return None
+        J = adjoint(inverse(self._inc.pose))
+        base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
+        cov = J @ base @ J.T + self._inc.cov
+        return Estimate(t=float(self._t_last), pose=pose, cov=cov, anchors=self._anchors_out,
+                        calibration=self.calibration())
+
+    def finish(self) -> None:
+        try:
+            self._flush_pending(force=True)
+            if self._kf_pose and (self._inc.distance > 0 or self._track_t and self._track_t[-1] > self._kf_t[-1]):
+                self._new_keyframe(self._t_last)
+            if self._phase == "startup":
+                self._start_incremental(force=True)
+            elif self._new["graph"].size() > 0:
+                self._update()
+            self._update_marginals(anchors=True)
+        except Exception as e:  # noqa: BLE001
+            self._internal_error(e)
+
+    def final_trajectory(self) -> Trajectory:
+        if not self._kf_pose:
+            return Trajectory.empty()
+        P = np.array(self._kf_pose)
+        if not self._track_t:
+            return Trajectory(np.array(self._kf_t), P)
+        k = np.array(self._track_k)
+        rel = np.array(self._track_rel)
+        fwd = compose_many(P[k], rel)
+        # Blend with the pose reached backwards from the next keyframe, so the path is
+        # continuous where a keyframe's correction would otherwise jump.
+        has_next = k + 1 < len(P)
+        out = fwd.copy()
+        if np.any(has_next):
+            kn = k[has_next]
+            B = np.array([b.rel for b in self._betweens]) if self._betweens else np.zeros((0, 3))
+            step = B[kn] if len(B) else np.zeros((len(kn), 3))
+            back = compose_many(P[kn + 1], between_many(step, rel[has_next]))
+            t0 = np.array(self._kf_t)[kn]
+            t1 = np.array(self._kf_t)[kn + 1]
+            w = np.clip((np.array(self._track_t)[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
+            f = fwd[has_next]
+            dth = (back[:, 2] - f[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            out[has_next, :2] = (1 - w)[:, None] * f[:, :2] + w[:, None] * back[:, :2]
+            out[has_next, 2] = (f[:, 2] + w * dth + np.pi) % (2 * np.pi) - np.pi
+        t = np.concatenate([[self._kf_t[0]], self._track_t])
+        poses = np.vstack([P[:1], out])
+        ok = np.all(np.isfinite(poses), axis=1)
+        return Trajectory(t[ok], poses[ok])
+
+    def refine(self) -> Trajectory:
+        """One batch Levenberg-Marquardt over every factor of the log, from the smoother's
+        estimate. Updates keyframes, anchors and calibration (kept only if finite)."""
+        try:
+            graph, values = self._full_graph()
+            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
+            if finite_values(result):
+                self._adopt(result, range(len(self._kf_pose)))
+                try:
+                    marg = gtsam.Marginals(graph, result)
+                    for a, j in self._anchor_index.items():
+                        self._anchor_cov[a] = marg.marginalCovariance(L(j))
+                    for ck in self._calib:
+                        self._calib_cov[ck] = marg.marginalCovariance(ck)
+                except SOLVER_ERRORS:
+                    pass
+                self._refined = True
+                self._publish_anchors()
+        except SOLVER_ERRORS as e:
+            self._internal_error(e)
+        return self.final_trajectory()
+
+    # ------------------------------------------------------------------ public extras
+    def calibration(self) -> RangeCalibration:
+        g = self._calib.get(C(0), np.array([1.0, 0.0]))
+        per = {}
+        if self.cfg.per_anchor_calibration:
+            per = {a: (float(self._calib[C(j + 1)][0]), float(self._calib[C(j + 1)][1]))
+                   for a, j in self._anchor_index.items() if C(j + 1) in self._calib}
+        return RangeCalibration(scale=float(g[0]), offset=float(g[1]), per_anchor=per)
+
+    # ------------------------------------------------------------------ events
+    def _on_odometry(self, ev: OdometryEvent) -> None:
+        if not self._kf_pose:
+            self._first_keyframe(ev.t)
+            self._t_odo = ev.t
+            return
+        t_prev = self._t_odo if self._t_odo is not None else self._kf_t[-1]
+        dt = ev.t - t_prev
+        for r in self._pending:
+            f = (r.t - t_prev) / dt if dt > 0 else 1.0
+            rel = interpolate_relative(self._inc.pose, ev.distance, ev.dheading, f)
+            self._attach(r, rel, self._inc.cov)
+        self._pending.clear()
+        self._inc.add(odometry_step(ev.distance, ev.dheading), self._motion.step_cov(ev.distance, ev.dheading))
+        self._t_odo = ev.t
+        self._track_t.append(ev.t)
+        self._track_k.append(len(self._kf_pose) - 1)
+        self._track_rel.append(tuple(self._inc.pose))
+        if ev.t - self._kf_t[-1] >= self.cfg.keyframe_s or self._inc.distance >= self.cfg.keyframe_m:
+            self._new_keyframe(ev.t)
+
+    def _on_range(self, ev: RangeEvent) -> None:
+        if self._t_odo is None and not self._range_only:
+            if ev.t - self._t0 >= self.cfg.no_odometry_after_s:
+                self._range_only = True  # no odometry in this stream: random-walk poses
+        if self._range_only:
+            self._on_range_without_odometry(ev)
+            return
+        self._pending.append(ev)
+        self._flush_pending(force=False)
+
+    def _on_range_without_odometry(self, ev: RangeEvent) -> None:
+        if not self._kf_pose:
+            self._first_keyframe(ev.t)
+        elif ev.t - self._kf_t[-1] >= self.cfg.keyframe_s:
+            dt = ev.t - self._kf_t[-1]
+            q = self.cfg.random_walk_sigma ** 2 * dt
+            self._inc.cov = np.diag([q, q, 0.1 ** 2 * dt])
+            self._new_keyframe(ev.t)
+            self._track_t.append(ev.t)
+            self._track_k.append(len(self._kf_pose) - 1)
+            self._track_rel.append((0.0, 0.0, 0.0))
+        for r in self._pending + [ev]:
+            self._attach(r, self._inc.pose, self._inc.cov)
+        self._pending.clear()
+
+    def _flush_pending(self, force: bool) -> None:
+        """Ranges waiting for odometry that stopped coming hang on the last pose as is."""
+        if not self._pending or not self._kf_pose:
+            if force:
+                self._pending.clear()
+            return
+        t_odo = self._t_odo if self._t_odo is not None else self._kf_t[-1]
+        if force or self._pending[-1].t - t_odo > self.cfg.no_odometry_after_s:
+            for r in self._pending:
+                self._attach(r, self._inc.pose, self._inc.cov)
+            self._pending.clear()
+
+    # ------------------------------------------------------------------ keyframes
+    def _first_keyframe(self, t: float) -> None:
+        self._kf_t.append(t)
+        self._kf_pose.append(self._start.copy())
+        self._inc = Increment()
+        for a in self._known.values():
+            self._enter_anchor(a.id, np.array([a.x, a.y]), np.eye(2) * max(a.sigma, 1e-3) ** 2, prior=True)
+
+    def _new_keyframe(self, t: float) -> None:
+        i = len(self._kf_pose)
+        rel, cov = self._inc.pose.copy(), self._inc.cov.copy()
+        cov = cov + np.eye(3) * self.cfg.odom_sigma_floor ** 2
+        self._kf_t.append(t)
+        self._kf_pose.append(compose(self._kf_pose[-1], rel))
+        rec = BetweenRecord(i - 1, i, rel, cov)
+        self._betweens.append(rec)
+        # Predicted covariance of the new keyframe; a real marginal replaces it every
+        # cov_every updates (estimate() stays cheap).
+        base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
+        J = adjoint(inverse(rel))
+        self._kf_cov = J @ base @ J.T + cov
+        self._inc = Increment()
+        self.stats.extra["keyframes"] = i + 1
+        if self._phase == "startup":
+            self._try_anchors()
+            self._start_incremental(force=False)
+            return
+        self._new["graph"].add(between(rec))
+        self._new["values"].insert(X(i), gtsam.Pose2(*self._kf_pose[-1]))
+        self._new["stamps"][X(i)] = t
+        self._try_anchors()
+        self._update()
+
+    # ------------------------------------------------------------------ ranges
+    def _attach(self, ev: RangeEvent, rel: np.ndarray, rel_cov: np.ndarray) -> None:
+        k = len(self._kf_pose) - 1
+        sigma = ev.sigma if ev.sigma else self.cfg.range_sigma
+        sigma_eff = math.sqrt(sigma ** 2 + 0.5 * (rel_cov[0, 0] + rel_cov[1, 1]))
+        rec = RangeRecord(k, ev.anchor, np.array(rel[:2]), float(ev.range), sigma_eff, float(ev.t))
+        if ev.anchor not in self._anchor_index:
+            xy = compose(self._kf_pose[k], rel)[:2]
+            self._init.add(ev.anchor, xy, ev.range, ev.t)
+            self._buffer.setdefault(ev.anchor, []).append(rec)
+            return
+        if self._phase == "startup":
+            self._ranges.append(rec)
+            self.stats.ranges_used += 1
+            return
+        if not self._gate(rec):
+            self.stats.ranges_rejected += 1
+            return
+        self._add_range(rec)
+
+    def _gate(self, rec: RangeRecord) -> bool:
+        """Innovation gate against the current estimate (cached marginals, so cheap)."""
+        a = rec.anchor
+        if rec.t - self._anchor_since.get(a, rec.t) < self.cfg.gate_after_s:
+            return True
+        p = compose(self._kf_pose[rec.k], np.array([rec.offset[0], rec.offset[1], 0.0]))
+        s, b = self._calib[self._calib_key(a)]
+        y = rec.z - (s * math.hypot(p[0] - self._anchor_xy[a][0], p[1] - self._anchor_xy[a][1]) + b)
+        P = self._kf_cov if self._kf_cov is not None else _DEFAULT_WINDOW_POSE_COV
+        Pa = self._anchor_cov.get(a, np.eye(2))
+        S = rec.sigma ** 2 + s * s * 0.5 * (P[0, 0] + P[1, 1] + Pa[0, 0] + Pa[1, 1])
+        if abs(y) <= self.cfg.gate_sigma * math.sqrt(S):
+            self._rejects_in_row[a] = 0
+            return True
+        n = self._rejects_in_row.get(a, 0) + 1
+        self._rejects_in_row[a] = n
+        if n >= _LOCKOUT:  # a run of rejections means the estimate, not the ranges, is off
+            self._rejects_in_row[a] = 0
+            self.stats.extra["gate_lockouts"] = self.stats.extra.get("gate_lockouts", 0) + 1
+            return True
+        return False
+
+    def _add_range(self, rec: RangeRecord) -> None:
+        self._ranges.append(rec)
+        self.stats.ranges_used += 1
+        self._new["graph"].add(range_factor(rec, self._anchor_index[rec.anchor],
+                                            self._calib_key(rec.anchor), self._noise))
+
+    # ------------------------------------------------------------------ anchors
+    def _calib_key(self, anchor: str) -> int:
+        return C(self._anchor_index[anchor] + 1) if self.cfg.per_anchor_calibration else C(0)
+
+    def _enter_anchor(self, a: str, xy, cov, prior: bool) -> None:
+        j = len(self._anchor_index)
+        self._anchor_index[a] = j
+        self._anchor_xy[a] = np.asarray(xy, dtype=float).copy()
+        self._anchor_cov[a] = np.asarray(cov, dtype=float).copy()
+        self._anchor_since[a] = self._t_last if self._t_last is not None else (self._kf_t[-1] if self._kf_t else 0.0)
+        if prior:
+            self._anchor_prior[a] = (self._anchor_xy[a].copy(), self._anchor_cov[a].copy())
+        ck = self._calib_key(a)
+        new_calib = ck not in self._calib
+        if new_calib:
+            self._calib[ck] = np.array([1.0, 0.0])
+            self._calib_cov[ck] = self._calib_prior_cov()
+        self.stats.extra["anchors_initialised"] = len(self._anchor_index)
+        self._publish_anchors()
+        if self._phase == "startup":
+            return
+        # Incremental phase: the anchor joins the window with its buffered ranges that still
+        # hang on window keyframes, and a prior from the initialiser (it holds information
+        # from ranges on keyframes already marginalised).
+        g, v = self._new["graph"], self._new["values"]
+        v.insert(L(j), self._anchor_xy[a])
+        self._new["stamps"][L(j)] = self._kf_t[-1]
+        g.add(F.anchor_prior(L(j), self._anchor_xy[a], self._anchor_cov[a]))
+        if not prior:
+            self._anchor_prior[a] = (self._anchor_xy[a].copy(), self._anchor_cov[a].copy())
+        if new_calib:
+            v.insert(ck, self._calib[ck])
+            self._new["stamps"][ck] = self._kf_t[-1]
+            g.add(F.calib_prior(ck, np.array([1.0, 0.0]), self._calib_prior_cov()))
+        for rec in self._buffer.pop(a, []):
+            if rec.k >= self._window_lo:
+                self._add_range(rec)
+            else:
+                self._refine_only.append(rec)
+
+    def _try_anchors(self) -> None:
+        for a in list(self._buffer):
+            if a in self._anchor_index:
+                continue
+            res = self._init.try_initialize(a)
+            if res is None or res.ambiguous:
+                continue
+            if not (np.all(np.isfinite(res.xy)) and np.all(np.isfinite(res.cov))):
+                continue
+            floor = self.cfg.anchor_init_sigma_floor ** 2
+            # Inflate: the initialiser fits uncalibrated ranges, so its covariance is optimistic.
+            cov = 4.0 * np.asarray(res.cov) + np.eye(2) * floor
+            self._enter_anchor(a, res.xy, cov, prior=False)
+
+    def _calib_prior_cov(self) -> np.ndarray:
+        if not self.cfg.calibrate:
+            return np.diag([1e-8, 1e-8])
+        return np.diag([self.cfg.scale_prior_sigma ** 2, self.cfg.offset_prior_sigma ** 2])
+
+    def _publish_anchors(self) -> None:
+        # A new dict each time: estimates already handed out must not change under the caller.
+        self._anchors_out = {a: AnchorEstimate(self._anchor_xy[a].copy(),
+                                               None if a not in self._anchor_cov else self._anchor_cov[a].copy())
+                             for a in self._anchor_index}
+
+    # ------------------------------------------------------------------ start-up batch
+    def _start_incremental(self, force: bool) -> None:
+        n = len(self._anchor_index)
+        waited = self._kf_t[-1] - self._kf_t[0]
+        ready = (n >= self.cfg.init_min_anchors or (n >= 1 and waited >= self.cfg.init_max_wait_s)
+                 or waited >= 2 * self.cfg.init_max_wait_s or (force and len(self._kf_pose) > 1))
+        if not ready:
+            return
+        # Buffered ranges of the initialised anchors join the batch.
+        for a in list(self._anchor_index):
+            for rec in self._buffer.pop(a, []):
+                self._ranges.append(rec)
+                self.stats.ranges_used += 1
+        graph, values = self._full_graph()
+        try:
+            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
+            if finite_values(result):
+                self._adopt(result, range(len(self._kf_pose)))
+        except SOLVER_ERRORS as e:
+            self._internal_error(e)
+        self._phase = "incremental"
+        self.stats.extra["startup_s"] = float(waited)
+        t_now = self._kf_t[-1]
+        stamps = {X(i): self._kf_t[i] for i in range(len(self._kf_pose))}
+        values = self._current_values(range(len(self._kf_pose)))
+        for k in values.keys():
+            if k not in stamps:
+                stamps[k] = t_now
+        self._isam = self._make_smoother()
+        try:
+            self._solver_update(graph, values, stamps)
+            self._read_estimate()
+            self._good_ranges = len(self._ranges)
+        except SOLVER_ERRORS as e:
+            self._internal_error(e)
+            self._recover()
+        self._update_marginals(anchors=True)
+
+    def _full_graph(self, first: int = 0):
+        """Every recorded factor (from keyframe ``first`` on) and the current values."""
+        g = gtsam.NonlinearFactorGraph()
+        cfg = self.cfg
+        g.add(F.pose_prior(X(0), self._start, np.diag([cfg.first_pose_sigma_xy ** 2] * 2 + [cfg.first_pose_sigma_theta ** 2])))
+        for rec in self._betweens:
+            g.add(between(rec))
+        for a, (xy, cov) in self._anchor_prior.items():
+            if a in self._known:
+                g.add(F.anchor_prior(L(self._anchor_index[a]), xy, cov))
+        for ck in self._calib:
+            g.add(F.calib_prior(ck, np.array([1.0, 0.0]), self._calib_prior_cov()))
+        for rec in self._ranges + self._refine_only:
+            g.add(range_factor(rec, self._anchor_index[rec.anchor], self._calib_key(rec.anchor), self._noise))
+        return g, self._current_values(range(len(self._kf_pose)))
+
+    def _current_values(self, kf_indices) -> gtsam.Values:
+        v = gtsam.Values()
+        for i in kf_indices:
+            v.insert(X(i), gtsam.Pose2(*self._kf_pose[i]))
+        for a, j in self._anchor_index.items():
+            v.insert(L(j), self._anchor_xy[a])
+        for ck, c in self._calib.items():
+            v.insert(ck, c)
+        return v
+
+    def _adopt(self, values: gtsam.Values, kf_indices) -> None:
+        for i in kf_indices:
+            if values.exists(X(i)):
+                p = values.atPose2(X(i))
+                self._kf_pose[i] = np.array([p.x(), p.y(), p.theta()])
+        for a, j in self._anchor_index.items():
+            if values.exists(L(j)):
+                self._anchor_xy[a] = np.asarray(values.atPoint2(L(j)), dtype=float)
+        for ck in self._calib:
+            if values.exists(ck):
+                self._calib[ck] = np.asarray(values.atVector(ck), dtype=float)
+        self._publish_anchors()
+
+    # ------------------------------------------------------------------ incremental solver
+    @staticmethod
+    def _fresh_batch() -> dict:
+        return {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values(), "stamps": {}}
+
+    def _make_smoother(self):
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        p.relinearizeSkip = self.cfg.relinearize_skip
+        p.findUnusedFactorSlots = True  # keeps factor indices bounded as the window slides
+        return gtsam.IncrementalFixedLagSmoother(self._lag, p)
+
+    def _solver_update(self, graph, values, stamps) -> None:
+        """The one call into the incremental solver (a seam for failure-injection tests)."""
+        self._isam.update(graph, values, stamps)
+
+    def _update(self) -> None:
+        batch, self._new = self._new, self._fresh_batch()
+        t_now = self._kf_t[-1]
+        stamps = batch["stamps"]
+        for a, j in self._anchor_index.items():  # re-stamp: anchors never leave the window
+            stamps[L(j)] = t_now
+        for ck in self._calib:
+            stamps[ck] = t_now
+        if self._isam is None:
+            self._recover()
+            return
+        try:
+            self._solver_update(batch["graph"], batch["values"], stamps)
+            self._read_estimate()
+            self._good_ranges = len(self._ranges)
+        except SOLVER_ERRORS as e:
+            self._internal_error(e, counted=False)
+            self._recover()
+        self.stats.extra["updates"] += 1
+        if self.stats.extra["updates"] % max(self.cfg.cov_every, 1) == 0:
+            self._update_marginals(anchors=True)
+
+    def _read_estimate(self) -> None:
+        est = self._isam.calculateEstimate()
+        if not finite_values(est):
+            raise RuntimeError("the smoother's estimate is not finite")
+        n = len(self._kf_pose)
+        while self._window_lo < n - 1 and not est.exists(X(self._window_lo)):
+            self._window_lo += 1
+        self._adopt(est, range(self._window_lo, n))
+
+    def _update_marginals(self, anchors: bool) -> None:
+        if self._isam is None:
+            return
+        try:
+            k = len(self._kf_pose) - 1
+            cov = self._isam.marginalCovariance(X(k))
+            if np.all(np.isfinite(cov)):
+                self._kf_cov, self._kf_cov_index = cov, k
+            if anchors:
+                for a, j in self._anchor_index.items():
+                    ca = self._isam.marginalCovariance(L(j))
+                    if np.all(np.isfinite(ca)):
+                        self._anchor_cov[a] = ca
+                for ck in self._calib:
+                    cc = self._isam.marginalCovariance(ck)
+                    if np.all(np.isfinite(cc)):
+                        self._calib_cov[ck] = cc
+                self._publish_anchors()
+        except SOLVER_ERRORS:
+            pass  # a marginal is a report, not the estimate: keep the cached one
+
+    def _recover(self) -> None:
+        """Re-initialise the window from the last good estimate: a fresh smoother holding the
+        window's keyframes, anchors and calibration, priors summarising what had been
+        marginalised (cached marginals), and the recorded factors among them. If that fails
+        too, the newest ranges are dropped; then only priors at the last estimate remain."""
+        self.stats.solver_recoveries += 1
+        n = len(self._kf_pose)
+        t_now = self._kf_t[-1]
+        lo = self._window_lo
+        while lo < n - 1 and self._kf_t[lo] < t_now - self._lag:
+            lo += 1
+        for attempt in range(3):
+            lo_try = lo if attempt < 2 else n - 1
+            g = gtsam.NonlinearFactorGraph()
+            g.add(F.pose_prior(X(lo_try), self._kf_pose[lo_try], _DEFAULT_WINDOW_POSE_COV if lo_try else
+                               np.diag([self.cfg.first_pose_sigma_xy ** 2] * 2 + [self.cfg.first_pose_sigma_theta ** 2])))
+            for a, j in self._anchor_index.items():
+                g.add(F.anchor_prior(L(j), self._anchor_xy[a], self._anchor_cov.get(a, np.eye(2)) + np.eye(2) * 1e-4))
+            for ck in self._calib:
+                g.add(F.calib_prior(ck, self._calib[ck], self._calib_cov.get(ck, self._calib_prior_cov())))
+            if attempt < 2:
+                for rec in self._betweens:
+                    if rec.i >= lo_try:
+                        g.add(between(rec))
+                ranges = self._ranges if attempt == 0 else self._ranges[:self._good_ranges]
+                for rec in ranges:
+                    if rec.k >= lo_try:
+                        g.add(range_factor(rec, self._anchor_index[rec.anchor], self._calib_key(rec.anchor), self._noise))
+            values = self._current_values(range(lo_try, n))
+            stamps = {X(i): self._kf_t[i] for i in range(lo_try, n)}
+            for k in values.keys():
+                stamps.setdefault(k, t_now)
+            self._isam = self._make_smoother()
+            try:
+                self._solver_update(g, values, stamps)
+                self._window_lo = lo_try
+                self._read_estimate()
+                self._good_ranges = len(self._ranges)
+                return
+            except SOLVER_ERRORS as e:
+                self._internal_error(e, counted=False)
+        self._isam = None  # give up on the window; the next keyframe builds a fresh one
+
+    # ------------------------------------------------------------------ helpers
+    def _startup_cov(self) -> np.ndarray:
+        return np.diag([self.cfg.first_pose_sigma_xy ** 2] * 2 + [self.cfg.first_pose_sigma_theta ** 2])
+
+    def _internal_error(self, e: Exception, counted: bool = True) -> None:
+        key = "solver_errors" if not counted else "internal_errors"
+        self.stats.extra[key] = self.stats.extra.get(key, 0) + 1
+        msgs = self.stats.extra.setdefault("error_messages", [])
+        if len(msgs) < 5:
+            msgs.append(f"{type(e).__name__}: {e}"[:300])
