@@ -1,0 +1,111 @@
+"""report.png: the map (truth, each estimator's path, anchors with 2-sigma ellipses), the
+position error over time and the range residual histograms, in one figure."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rosam.core.errors import RosamError
+from rosam.report.geometry import TRUTH_COLOR, EstimatorView, ellipse_points, truth_path
+
+RESIDUAL_CLIP_M = 3.0  # the histogram's span; outliers beyond it are counted, not drawn
+
+
+def _matplotlib():
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise RosamError("report.png needs matplotlib: pip install matplotlib") from None
+    return Figure, FigureCanvasAgg
+
+
+def _draw_map(ax, views: list[EstimatorView], meta) -> None:
+    gt = meta.ground_truth
+    if gt is not None and len(gt.trajectory):
+        xy = truth_path(gt)
+        ax.plot(xy[:, 0], xy[:, 1], color=TRUTH_COLOR, lw=2.2, alpha=0.35, label="ground truth", zorder=1)
+    for v in views:
+        xy = v.aligned(v.best)
+        if len(xy):
+            ax.plot(xy[:, 0], xy[:, 1], color=v.color, lw=1.2, label=f"{v.name} ({v.label})", zorder=2)
+        for a in v.anchors:
+            ax.plot(*a.xy, marker="o", ms=6, color=v.color, mec="white", mew=0.8, ls="none", zorder=4)
+            ring = ellipse_points(a.xy, a.cov)
+            if ring is not None:
+                ax.plot(ring[:, 0], ring[:, 1], color=v.color, lw=1.0, zorder=3)
+    true_anchors = gt.anchors if gt is not None else {a.id: (a.x, a.y) for a in meta.known_anchors}
+    for aid, (x, y) in sorted(true_anchors.items()):
+        ax.plot(x, y, marker="^", ms=10, color=TRUTH_COLOR, mfc="none", mew=1.6, ls="none", zorder=5)
+        ax.annotate(aid, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=9, color=TRUTH_COLOR)
+    # proxy artists so the legend explains the markers once, not once per estimator
+    ax.plot([], [], marker="^", ms=9, color=TRUTH_COLOR, mfc="none", ls="none",
+            label="true anchor" if gt is not None else "known anchor")
+    if any(v.anchors for v in views):
+        ax.plot([], [], marker="o", color="grey", ls="-", lw=1.0, label="estimated anchor, 2σ")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    frame = "aligned onto ground truth (as for ATE)" if gt is not None else "estimators' own frame, no ground truth"
+    ax.set_title(f"map: {frame}", fontsize=11)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=9, framealpha=0.85)
+
+
+def _draw_errors(ax, views: list[EstimatorView], has_gt: bool) -> None:
+    ax.set_title("position error over time", fontsize=11)
+    if not has_gt:
+        ax.text(0.5, 0.5, "no ground truth", ha="center", va="center", transform=ax.transAxes, color="grey")
+        ax.set_axis_off()
+        return
+    for v in views:
+        if v.error is not None and len(v.error):
+            ax.plot(v.error_t, v.error, color=v.color, lw=1.3, label=f"{v.name} {v.label}")
+        if v.online_error is not None and len(v.online_error) and not v.online_is_best:
+            ax.plot(v.online_error_t, v.online_error, color=v.color, lw=0.8, ls=":", alpha=0.9,
+                    label=f"{v.name} online")
+    ax.set_xlabel("time since start (s)")
+    ax.set_ylabel("error (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, ncol=2, framealpha=0.85)
+
+
+def _draw_residuals(ax, views: list[EstimatorView]) -> None:
+    ax.set_title("range residuals z - predicted (final trajectory and map)", fontsize=11)
+    drawn = [v for v in views if v.residuals.size]
+    if not drawn:
+        ax.text(0.5, 0.5, "no estimator estimated anchors", ha="center", va="center",
+                transform=ax.transAxes, color="grey")
+        ax.set_axis_off()
+        return
+    # the span follows the bulk of the residuals (99th percentile), capped so outliers do not
+    # squash the histogram into one bin
+    span = float(np.percentile(np.abs(np.concatenate([v.residuals for v in drawn])), 99))
+    clip = min(RESIDUAL_CLIP_M, max(0.25, 1.2 * span))
+    bins = np.linspace(-clip, clip, 81)
+    for v in drawn:
+        r = v.residuals
+        out = int(np.sum(np.abs(r) > clip))
+        ax.hist(np.clip(r, -clip, clip), bins=bins, histtype="step", lw=1.4,
+                color=v.color, density=True,
+                label=f"{v.name}: mean {r.mean():+.2f}, std {r.std():.2f} m" + (f", {out} beyond ±{clip:.2g} m (piled at the edges)" if out else ""))
+    ax.axvline(0.0, color=TRUTH_COLOR, lw=0.8, alpha=0.6)
+    ax.set_xlabel("residual (m)")
+    ax.set_ylabel("density")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.85)
+
+
+def write_report_png(path: Path, views: list[EstimatorView], meta, title: str, dpi: int = 110) -> Path:
+    Figure, FigureCanvasAgg = _matplotlib()
+    fig = Figure(figsize=(16, 9), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1.0])
+    _draw_map(fig.add_subplot(grid[:, 0]), views, meta)
+    _draw_errors(fig.add_subplot(grid[0, 1]), views, meta.ground_truth is not None)
+    _draw_residuals(fig.add_subplot(grid[1, 1]), views)
+    fig.suptitle(title, fontsize=13)
+    fig.savefig(path, dpi=dpi)
+    return path

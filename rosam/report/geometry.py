@@ -1,0 +1,120 @@
+"""The frame a report draws in: each estimator's path and map carried onto ground truth by
+the very rigid alignment its ATE used, anchors' covariances rotated with them."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rosam.core.estimator import Estimate
+from rosam.core.trajectory import Trajectory
+from rosam.metrics import Rigid2D, ate, position_errors, range_residuals
+
+# Matplotlib's tab10 order, shared by the figure and the recording so an estimator keeps
+# its colour from one to the other.
+PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2"]
+TRUTH_COLOR = "#222222"
+
+
+@dataclass
+class AlignedAnchor:
+    id: str
+    xy: np.ndarray  # (2,) in the drawing frame
+    cov: np.ndarray | None  # (2, 2) rotated into the drawing frame
+
+
+@dataclass
+class EstimatorView:
+    """One estimator, ready to draw: everything already in the drawing frame."""
+
+    name: str
+    color: str
+    label: str  # which trajectory is "best": "final" or "refined"
+    T: Rigid2D
+    best: Trajectory  # refined when there is one, else final (what the metrics score)
+    online: Trajectory
+    anchors: list[AlignedAnchor] = field(default_factory=list)
+    error_t: np.ndarray | None = None  # seconds since the first event
+    error: np.ndarray | None = None
+    online_error_t: np.ndarray | None = None
+    online_error: np.ndarray | None = None
+    residual_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def online_is_best(self) -> bool:
+        """A filter's final trajectory is its online one: then one error curve says it all."""
+        return len(self.online) == len(self.best) and bool(np.array_equal(self.online.poses, self.best.poses))
+
+    def aligned(self, traj: Trajectory) -> np.ndarray:
+        return self.T.apply(traj.xy) if len(traj) else np.zeros((0, 2))
+
+
+def truth_path(gt) -> np.ndarray:
+    """Ground-truth positions from ``valid_from`` on: what the metrics score against."""
+    g = gt.trajectory
+    return g.xy if gt.valid_from is None else g.xy[g.t >= gt.valid_from]
+
+
+def rotate_cov(T: Rigid2D, cov) -> np.ndarray | None:
+    if cov is None:
+        return None
+    c = np.asarray(cov, dtype=float)
+    if c.shape != (2, 2) or not np.all(np.isfinite(c)):
+        return None
+    return T.R @ c @ T.R.T
+
+
+def ellipse_points(xy, cov, nsigma: float = 2.0, n: int = 48) -> np.ndarray | None:
+    """A closed polyline (n+1, 2) of the ``nsigma`` ellipse of a 2-D Gaussian; None when the
+    covariance is missing or not positive semi-definite."""
+    if cov is None:
+        return None
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    if vals.min() < 0 or not np.all(np.isfinite(vals)):
+        return None
+    a = np.linspace(0.0, 2.0 * math.pi, n + 1)
+    circle = np.column_stack([np.cos(a), np.sin(a)])
+    return np.asarray(xy, dtype=float) + nsigma * (circle * np.sqrt(vals)) @ vecs.T
+
+
+def _aligned_anchors(estimate: Estimate | None, T: Rigid2D) -> list[AlignedAnchor]:
+    if estimate is None:
+        return []
+    return [AlignedAnchor(aid, T.apply(np.asarray(a.xy, dtype=float)[None])[0], rotate_cov(T, a.cov))
+            for aid, a in sorted(estimate.anchors.items())]
+
+
+def _residual_times(traj: Trajectory, estimate: Estimate | None, ranges) -> np.ndarray:
+    """Times of the ranges ``range_residuals`` scores, in its order (same filter)."""
+    if estimate is None or not estimate.anchors or len(traj) == 0:
+        return np.zeros(0)
+    return np.array([r.t for r in ranges if r.anchor in estimate.anchors and traj.t[0] <= r.t <= traj.t[-1]])
+
+
+def estimator_view(name: str, run, result, color: str) -> EstimatorView:
+    gt = result.source.meta.ground_truth
+    refined = run.refined is not None and len(run.refined) > 0
+    best = run.refined if refined else (run.final if run.final is not None else Trajectory.empty())
+    best_est = run.refined_estimate if refined else run.final_estimate
+    online = run.online.trajectory()
+    t0 = result.first_t or 0.0
+    v = EstimatorView(name, color, "refined" if refined else "final", Rigid2D.identity(), best, online)
+    if gt is not None and len(gt.trajectory) and len(best):
+        _, v.T = ate(best, gt)
+        t, e = position_errors(best, gt, v.T)
+        v.error_t, v.error = t - t0, e
+        if len(online):
+            _, T_on = ate(online, gt)
+            t, e = position_errors(online, gt, T_on)
+            v.online_error_t, v.online_error = t - t0, e
+    v.anchors = _aligned_anchors(best_est, v.T)
+    v.residuals = range_residuals(best, best_est, result.ranges)
+    v.residual_t = _residual_times(best, best_est, result.ranges) - t0
+    return v
+
+
+def estimator_views(result) -> list[EstimatorView]:
+    return [estimator_view(name, run, result, PALETTE[i % len(PALETTE)])
+            for i, (name, run) in enumerate(result.runs.items())]

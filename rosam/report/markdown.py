@@ -1,0 +1,117 @@
+"""report.md: every metric per estimator, the source, the configuration and the versions."""
+from __future__ import annotations
+
+import json
+import platform
+from importlib import metadata
+from pathlib import Path
+
+from rosam.config import to_dict
+
+# (row label, metrics.json key or a function of the entry, format)
+METRIC_ROWS = [
+    ("ATE online (m)", "ate_online_m", ".3f"),
+    ("ATE final (m)", "ate_final_m", ".3f"),
+    ("ATE refined (m)", "ate_refined_m", ".3f"),
+    ("ATE final, unaligned (m)", "ate_unaligned_m", ".3f"),
+    ("endpoint error (m)", "endpoint_error_m", ".3f"),
+    ("anchor RMSE (m)", "anchor_rmse_m", ".3f"),
+    ("range residual mean (m)", "range_residual_mean_m", ".3f"),
+    ("range residual std (m)", "range_residual_std_m", ".3f"),
+    ("range scale", lambda m: (m.get("calibration") or {}).get("scale"), ".4f"),
+    ("range offset (m)", lambda m: (m.get("calibration") or {}).get("offset_m"), ".3f"),
+    ("ranges used", "ranges_used", "d"),
+    ("ranges rejected", "ranges_rejected", "d"),
+    ("events dropped", "events_dropped", "d"),
+    ("solver recoveries", "solver_recoveries", "d"),
+    ("latency p50 (ms)", lambda m: m["latency_ms"]["p50"], ".3f"),
+    ("latency p99 (ms)", lambda m: m["latency_ms"]["p99"], ".3f"),
+    ("latency max (ms)", lambda m: m["latency_ms"]["max"], ".3f"),
+    ("wall time (s)", "wall_s", ".2f"),
+    ("refine time (s)", "refine_s", ".2f"),
+    ("realtime factor", "realtime_factor", ".0f"),
+]
+
+VERSION_PACKAGES = ["rosam", "numpy", "scipy", "gtsam", "rerun-sdk", "matplotlib"]
+
+
+def _cell(v, spec: str) -> str:
+    if v is None:
+        return "-"
+    try:
+        return format(v, spec)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def md_table(rows: list[list[str]]) -> str:
+    head, body = rows[0], rows[1:]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":--"] + ["--:"] * (len(head) - 1)) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines)
+
+
+def metrics_rows(metrics: dict) -> list[list[str]]:
+    """Metrics down, estimators across: the table the README shows for each source."""
+    names = list(metrics["estimators"])
+    rows = [["metric"] + names]
+    for label, key, spec in METRIC_ROWS:
+        get = key if callable(key) else (lambda m, k=key: m.get(k))
+        rows.append([label] + [_cell(get(metrics["estimators"][n]), spec) for n in names])
+    return rows
+
+
+def anchor_rows(metrics: dict) -> list[list[str]] | None:
+    ests = metrics["estimators"]
+    ids = sorted({a for m in ests.values() for a in m.get("anchor_error_m", {})})
+    if not ids:
+        return None
+    names = [n for n, m in ests.items() if m.get("anchor_error_m")]
+    return [["anchor error (m)"] + names] + [[a] + [_cell(ests[n]["anchor_error_m"].get(a), ".3f") for n in names]
+                                             for a in ids]
+
+
+def versions() -> dict[str, str]:
+    """Versions by package metadata: gtsam is never imported outside the smoother."""
+    out = {"python": platform.python_version()}
+    for pkg in VERSION_PACKAGES:
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def report_markdown(metrics: dict, meta, config, config_path: str | None, skipped: dict[str, str],
+                    image: str | None = "report.png") -> str:
+    has_gt = meta.ground_truth is not None
+    parts = [
+        f"# rosam compare: {metrics['source']}",
+        "",
+        f"- source: `{metrics['source']}`" + (f", {meta.description}" if meta.description else ""),
+        f"- data: {metrics['duration_s']:.1f} s, {metrics['events']} events"
+        + ("" if has_gt else "; no ground truth, so no error metrics"),
+        f"- input problems: {', '.join(f'{n} {k}' for k, n in metrics['input_problems'].items()) or 'none'}",
+        f"- event stream sha256: `{metrics.get('stream_hash')}` "
+        f"({'identical for every estimator' if metrics.get('stream_identical') else 'DIFFERS between estimators'})",
+        f"- configuration: {config_path or 'defaults'} (in full below and in config.json)",
+    ]
+    parts += [f"- skipped: `{n}` ({why})" for n, why in skipped.items()]
+    parts += ["", "## Metrics", "", md_table(metrics_rows(metrics)), "",
+              "ATE: position RMSE after a rigid 2-D alignment onto ground truth; anchor errors use the "
+              "trajectory's alignment. Residuals are over the final (refined when there is one) trajectory."]
+    anchors = anchor_rows(metrics)
+    if anchors:
+        parts += ["", md_table(anchors)]
+    if image:
+        parts += ["", f"![comparison]({image})"]
+    parts += ["", "## Versions", "", md_table([["package", "version"]] + [[k, v] for k, v in versions().items()])]
+    parts += ["", "## Configuration", "", "<details><summary>config used</summary>", "", "```json",
+              json.dumps(to_dict(config), indent=2), "```", "", "</details>", ""]
+    return "\n".join(parts)
+
+
+def write_report_md(path: Path, metrics: dict, meta, config, config_path=None, skipped=None,
+                    image: str | None = "report.png") -> Path:
+    path.write_text(report_markdown(metrics, meta, config, config_path, skipped or {}, image))
+    return path
