@@ -202,6 +202,69 @@ def test_initializer_recomputes_only_every_k():
     assert init.solves <= 1 + (60 - init.min_ranges) // 5 + 1
 
 
+def _long_ranger(rng, path, scale, offset=0.0, noise=0.1):
+    return scale * np.linalg.norm(path - ANCHOR, axis=1) + offset + rng.normal(0.0, noise, len(path))
+
+
+def test_set_calibration_corrects_ranges_before_solving():
+    rng = np.random.default_rng(10)
+    path = _l_shape()
+    r = _long_ranger(rng, path, 1.07, 0.3)
+    raw = _feed(AnchorInitializer(), "f", path, r)
+    init = AnchorInitializer()
+    init.set_calibration(1.07, 0.3)
+    init.set_calibration(float("nan"), 0.0)  # ignored
+    init.set_calibration(-1.0, 0.0)          # ignored
+    cal = _feed(init, "f", path, r)
+    assert raw is not None and cal is not None
+    assert np.linalg.norm(cal.xy - ANCHOR) < 0.3 < np.linalg.norm(raw.xy - ANCHOR)
+
+
+def test_consider_covariance_covers_an_uncalibrated_scale():
+    """A 5 % long ranger moves the fit by more than the noise-only sigma; the reported
+    covariance (with the scale term) must still cover the error, the fit sigma not."""
+    rng = np.random.default_rng(11)
+    path = _l_shape()
+    res = _feed(AnchorInitializer(scale_sigma=0.05), "g", path, _long_ranger(rng, path, 1.05))
+    e = res.xy - ANCHOR
+    assert e @ np.linalg.solve(res.cov, e) < 9.0
+    assert np.linalg.norm(e) > 3.0 * res.fit_sigma_m
+    assert math.sqrt(np.linalg.eigvalsh(res.cov)[-1]) > res.fit_sigma_m
+
+
+def test_fit_scale_when_the_path_fixes_it():
+    """Driving towards and away from the anchor fixes the scale (odometry gives distance)."""
+    from rosam.smoother.anchor_init import fit_with_scale
+
+    rng = np.random.default_rng(12)
+    out = np.stack([np.linspace(-10.0, 30.0, 60), np.full(60, 2.0)], axis=1)
+    back = np.stack([np.full(60, 30.0), np.linspace(2.0, 30.0, 60)], axis=1)
+    path = np.concatenate([out, back])
+    r = _long_ranger(rng, path, 1.07)
+    xy, cov, s, sig = fit_with_scale(ANCHOR + 1.0, path, r, 0.5)
+    assert abs(s - 1.07) < 3 * sig + 0.005 and sig < 0.01
+    assert np.linalg.norm(xy - ANCHOR) < 0.3
+    res = _feed(AnchorInitializer(fit_scale=True), "h", path, r)
+    assert res is not None and np.linalg.norm(res.xy - ANCHOR) < 0.3
+    assert res.range_scale_sigma is not None and abs(res.range_scale - 1.07) < 0.02
+    plain = _feed(AnchorInitializer(), "h", path, r)
+    assert plain.range_scale == 1.0 and plain.range_scale_sigma is None
+
+
+def test_reposition_replaces_stored_positions():
+    rng = np.random.default_rng(13)
+    init = AnchorInitializer()
+    path = _l_shape()
+    r = _ranges(rng, path)
+    shifted = path + np.array([0.0, 3.0])  # e.g. drifted dead reckoning, corrected later
+    for k, (p, z) in enumerate(zip(shifted[:20], r[:20])):
+        init.add("i", p, z, float(k))
+    init.reposition(lambda t: path[t.astype(int)])
+    assert np.allclose(init.batch("i")[1], path[:20])
+    res = _feed(init, "i", path[20:], r[20:], t0=20.0)
+    assert res is not None and np.linalg.norm(res.xy - ANCHOR) < 0.3
+
+
 # ---------------------------------------------------------------------------- real data
 
 def _plaza_window(name, seconds):

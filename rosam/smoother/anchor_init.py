@@ -69,6 +69,13 @@ class AnchorInit:
     inlier_fraction: float
     rms_residual_m: float
     n_used: int                     # ranges in the batch that produced this
+    # Range scale seen by this anchor's batch (measured = scale * true, on top of any
+    # calibration given by set_calibration); 1.0 with sigma None when not estimated.
+    range_scale: float = 1.0
+    range_scale_sigma: float | None = None
+    # Worst one-sigma of the fit from range noise alone (``cov`` may also hold the effect of
+    # an uncalibrated scale, see AnchorInitializer.scale_sigma); this is what is gated.
+    fit_sigma_m: float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -309,6 +316,63 @@ def multilaterate(robot_xy: np.ndarray, ranges: np.ndarray, robust_scale_m: floa
     return _minima(starts, p, r, scale, loss, inlier_k, merge_radius_m, max_hypotheses)
 
 
+def fit_with_scale(xy: np.ndarray, robot_xy: np.ndarray, ranges: np.ndarray,
+                   robust_scale_m: float = 0.5, *, loss: str = "soft_l1"
+                   ) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """Refit one anchor with a range scale: range = s * |a - p|. (xy, cov 2x2, s, sigma_s)
+    or None when the solve fails. Observable from one anchor because odometry fixes metric
+    distance along the path (range rate vs distance travelled); its sigma says how well."""
+    p, r = _clean(robot_xy, ranges)
+    if len(r) < 6:
+        return None
+    scale = float(robust_scale_m) if robust_scale_m > 0 else 0.5
+
+    def fun(x):
+        return x[2] * np.linalg.norm(p - x[:2], axis=1) - r
+
+    def jac(x):
+        diff = x[:2] - p
+        d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+        return np.column_stack([x[2] * diff / d[:, None], d])
+
+    try:
+        sol = least_squares(fun, np.r_[np.asarray(xy, dtype=float), 1.0], jac=jac,
+                            loss=loss if loss in LOSSES else "soft_l1", f_scale=scale,
+                            max_nfev=50)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    x = sol.x
+    if not np.all(np.isfinite(x)) or x[2] <= 0:
+        return None
+    f = fun(x)
+    inl = np.abs(f) <= 3.0 * scale
+    if inl.sum() < 6:
+        return None
+    J = jac(x)[inl]
+    var = max(float(np.sum(f[inl] ** 2)) / (inl.sum() - 3), (0.01 * scale) ** 2)
+    w, v = np.linalg.eigh(J.T @ J)
+    cov = (v * np.clip(var / np.maximum(w, 1e-12), _MIN_VAR, _MAX_VAR)) @ v.T
+    return x[:2].copy(), cov[:2, :2].copy(), float(x[2]), float(math.sqrt(cov[2, 2]))
+
+
+def scale_consider_cov(xy: np.ndarray, robot_xy: np.ndarray, ranges: np.ndarray,
+                       scale_sigma: float, inlier_m: float = 1.5) -> np.ndarray:
+    """Covariance of the anchor caused by an unmodelled range scale of one-sigma
+    ``scale_sigma``: a scale error ds changes every range by ds * d_i, and the fit moves the
+    anchor by g * ds with g = (J^T J)^-1 J^T d. Returns sigma^2 g g^T (2x2, finite)."""
+    diff = np.asarray(xy, dtype=float) - robot_xy
+    d = np.linalg.norm(diff, axis=1)
+    inl = np.abs(d - ranges) <= inlier_m
+    if inl.sum() < 3:
+        return np.zeros((2, 2))
+    J = diff[inl] / np.maximum(d[inl], 1e-6)[:, None]
+    w, v = np.linalg.eigh(J.T @ J)
+    inv = (v / np.maximum(w, 1e-12)) @ v.T
+    g = inv @ (J.T @ d[inl])
+    out = scale_sigma ** 2 * np.outer(g, g)
+    return out if np.all(np.isfinite(out)) and np.abs(out).max() < _MAX_VAR else np.zeros((2, 2))
+
+
 def assess(hyps: list[Hypothesis], robust_scale_m: float = 0.5,
            resolve_chi2: float = 12.0) -> tuple[list[Hypothesis], bool]:
     """(plausible hypotheses, ambiguous). A competitor stays plausible while twice its cost
@@ -412,6 +476,15 @@ class AnchorInitializer:
       max_extent_m=1.5     ...and its cost valley (``valley_extent``) no longer than this:
                            the covariance alone is too optimistic from a short arc
       min_inlier_fraction=0.6  fewer inliers than this: the fit is not trusted yet
+      fit_scale=False      once resolved, refit with a per-anchor range scale and keep it
+                           when the batch fixes it (sigma <= max_scale_sigma, within
+                           scale_bounds); the smoother may use it to start its calibration
+      max_scale_sigma=0.02
+      scale_bounds=(0.8, 1.25)  a scale outside is a wrong fit, not a ranger
+      scale_sigma=0.05     how far an uncalibrated range scale may be from 1 (one sigma);
+                           its effect on the fitted anchor is added to the covariance
+                           (a consider covariance): the fit cannot see a scale error, which
+                           moves the anchor radially by ~scale error x distance. 0 disables
       loss="soft_l1"       robust loss (soft_l1, huber, cauchy, linear), scipy's names
       seed=0               RNG seed of the minimal-set sampling (results are repeatable)
     """
@@ -419,7 +492,10 @@ class AnchorInitializer:
     def __init__(self, min_ranges: int = 10, min_baseline_m: float = 4.0, max_window: int = 150,
                  robust_scale_m: float = 0.5, *, recompute_every: int = 5,
                  resolve_chi2: float = 12.0, max_sigma_m: float = 2.0,
-                 max_extent_m: float = 1.5, min_inlier_fraction: float = 0.6, loss: str = "soft_l1", seed: int = 0):
+                 max_extent_m: float = 1.5, min_inlier_fraction: float = 0.6,
+                 fit_scale: bool = False, max_scale_sigma: float = 0.02,
+                 scale_bounds: tuple[float, float] = (0.8, 1.25), scale_sigma: float = 0.05,
+                 loss: str = "soft_l1", seed: int = 0):
         self.min_ranges = max(int(min_ranges), 3)
         self.min_baseline_m = float(min_baseline_m)
         self.max_window = max(int(max_window), self.min_ranges, 8)
@@ -429,8 +505,15 @@ class AnchorInitializer:
         self.max_sigma_m = float(max_sigma_m)
         self.max_extent_m = float(max_extent_m)
         self.min_inlier_fraction = float(min_inlier_fraction)
+        self.fit_scale = bool(fit_scale)
+        self.scale_sigma = max(float(scale_sigma), 0.0)
+        self.max_scale_sigma = float(max_scale_sigma)
+        self.scale_bounds = (float(scale_bounds[0]), float(scale_bounds[1]))
         self.loss = loss if loss in LOSSES else "soft_l1"
         self.seed = int(seed)
+        # Range calibration applied before solving (measured = scale * true + offset); the
+        # smoother sets it from its own estimate so later anchors start calibrated.
+        self.range_scale, self.range_offset = 1.0, 0.0
         self.rejected = 0      # add() calls with non-finite or negative values (ignored)
         self.solves = 0        # multilaterations run (for cost accounting)
         self._tracks: dict[str, _Track] = {}
@@ -475,6 +558,19 @@ class AnchorInitializer:
                 tr.xy = list(xy)
                 tr.new_since_solve = max(tr.new_since_solve, self.recompute_every)
 
+    def set_calibration(self, scale: float = 1.0, offset: float = 0.0) -> None:
+        """Ranges are corrected as (range - offset) / scale before solving. Ignored when not
+        finite or the scale is not positive. Forces a re-solve of unresolved anchors."""
+        try:
+            scale, offset = float(scale), float(offset)
+        except (TypeError, ValueError):
+            return
+        if not (math.isfinite(scale) and math.isfinite(offset) and scale > 0):
+            return
+        self.range_scale, self.range_offset = scale, offset
+        for tr in self._tracks.values():
+            tr.new_since_solve = max(tr.new_since_solve, self.recompute_every)
+
     def batch(self, anchor: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, robot_xy, ranges) currently held for ``anchor``."""
         tr = self._tracks.get(anchor)
@@ -515,13 +611,13 @@ class AnchorInitializer:
         return res if (allow_ambiguous or not res.ambiguous) else None
 
     def _good(self, res: AnchorInit) -> bool:
-        sig = math.sqrt(max(np.linalg.eigvalsh(res.cov)[-1], 0.0))
-        return sig <= self.max_sigma_m and res.inlier_fraction >= self.min_inlier_fraction
+        return res.fit_sigma_m <= self.max_sigma_m and res.inlier_fraction >= self.min_inlier_fraction
 
     def _solve(self, anchor: str, tr: _Track) -> AnchorInit | None:
         if len(tr.r) < self.min_ranges:
             return None
-        p, r = np.asarray(tr.xy), np.asarray(tr.r)
+        p = np.asarray(tr.xy)
+        r = np.maximum((np.asarray(tr.r) - self.range_offset) / self.range_scale, 0.0)
         if baseline_m(p) < self.min_baseline_m:
             return None
         self.solves += 1
@@ -536,7 +632,30 @@ class AnchorInitializer:
             if not extent <= self.max_extent_m:
                 # Not fixed yet: report it as ambiguous (the valley is the alternative).
                 ambiguous = True
-        return AnchorInit(anchor=anchor, xy=best.xy.copy(), cov=best.cov.copy(),
-                          hypotheses=[h.xy.copy() for h in plausible], ambiguous=ambiguous,
-                          inlier_fraction=best.inlier_fraction,
-                          rms_residual_m=best.rms_residual_m, n_used=len(r))
+        out = AnchorInit(anchor=anchor, xy=best.xy.copy(), cov=best.cov.copy(),
+                         hypotheses=[h.xy.copy() for h in plausible], ambiguous=ambiguous,
+                         inlier_fraction=best.inlier_fraction,
+                         rms_residual_m=best.rms_residual_m, n_used=len(r))
+        if self.fit_scale and not ambiguous:
+            self._with_scale(out, p, r)
+        out.fit_sigma_m = float(math.sqrt(max(np.linalg.eigvalsh(out.cov)[-1], 0.0)))
+        if out.range_scale_sigma is None and self.scale_sigma > 0:
+            out.cov = out.cov + scale_consider_cov(out.xy, p, r, self.scale_sigma,
+                                                   3.0 * self.robust_scale_m)
+        return out
+
+    def _with_scale(self, out: AnchorInit, p: np.ndarray, r: np.ndarray) -> None:
+        """Replace the scale-free fit by the scaled one when the batch fixes the scale."""
+        fit = fit_with_scale(out.xy, p, r, self.robust_scale_m, loss=self.loss)
+        if fit is None:
+            return
+        xy, cov, s, sig = fit
+        lo, hi = self.scale_bounds
+        # A scaled fit that moves the anchor further than the scale could explain is a
+        # different minimum, not a correction.
+        moved = float(np.linalg.norm(xy - out.xy))
+        if sig > self.max_scale_sigma or not lo <= s <= hi or moved > abs(s - 1.0) * r.max() + 1.0:
+            return
+        out.xy, out.cov = xy, cov
+        out.hypotheses = [xy.copy()]
+        out.range_scale, out.range_scale_sigma = s, sig
