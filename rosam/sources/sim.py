@@ -42,12 +42,12 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
              {"range_scale": 1.05, "range_offset": 0.3}),
     "noodom": ("default without odometry: ranges only",
                {"odometry": False}),
-    "loop": ("an elliptic loop round 4 anchors on a 20 m square, 0.8 m/s, 180 s",
-             {"trajectory": "loop", "field_size": 20.0, "margin": 3.0, "speed": 0.8, "duration_s": 180.0}),
-    "lawnmower": ("lawnmower lanes over 4 anchors on a 20 m square, 1 m/s, 300 s",
+    "loop": ("two laps of a rounded square round 4 anchors on a 20 m square, 0.8 m/s, 240 s",
+             {"trajectory": "loop", "field_size": 20.0, "margin": 3.0, "speed": 0.8, "duration_s": 240.0}),
+    "lawnmower": ("two laps of lawnmower lanes over 4 anchors on a 20 m square, 1 m/s, 340 s",
                   {"trajectory": "lawnmower", "field_size": 20.0, "margin": 2.0, "speed": 1.0,
-                   "duration_s": 300.0}),
-    "random": ("random waypoints among 6 randomly placed anchors in a 20 m field, 0.8 m/s, 300 s",
+                   "duration_s": 340.0}),
+    "random": ("two laps through 10 random waypoints among 6 random anchors in a 20 m field, 0.8 m/s, 300 s",
                {"trajectory": "random", "layout": "random", "n_anchors": 6, "field_size": 20.0,
                 "margin": 2.0, "speed": 0.8, "waypoints": 10, "duration_s": 300.0}),
     "known": ("default with anchors surveyed beforehand to 0.1 m (known_anchors in the metadata)",
@@ -197,8 +197,13 @@ class SimSource(Source):
     @staticmethod
     def _timed_path(poly: np.ndarray, cfg: SimConfig) -> LoopPath:
         path = build_path(poly, cfg.speed, cfg.max_turn_rate)
-        if cfg.whole_laps:
-            laps = max(1, round(cfg.duration_s / path.lap_time))
+        # Whole laps: the nearest lap count that needs at most 25 % more speed (and turn
+        # rate) than asked; a run shorter than 0.8 lap is left unfinished rather than rushed.
+        ratio = cfg.duration_s / path.lap_time
+        laps = max(1, round(ratio))
+        while laps >= 1 and ratio / laps < 0.8:
+            laps -= 1
+        if cfg.whole_laps and laps >= 1:
             path.lap_t = path.lap_t * (cfg.duration_s / (laps * path.lap_time))
         return path
 

@@ -28,7 +28,7 @@ class SimConfig:
     margin: float = 1.0  # how far the path reaches beyond the anchors (m)
     speed: float = 0.4  # cruise speed (m/s)
     max_turn_rate: float = 1.0  # rad/s; the robot slows down in turns tighter than speed/this
-    whole_laps: bool = True  # stretch the speed a little so the run ends where it started
+    whole_laps: bool = True  # adjust the speed (at most +25 %) so the run ends where it started
     lanes: int = 0  # lawnmower lanes (0: 6)
     waypoints: int = 8  # random family: number of random waypoints
 

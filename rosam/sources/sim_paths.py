@@ -31,17 +31,19 @@ def _zigzag(field: float, margin: float, teeth: int = 3) -> np.ndarray:
     """Zig-zag across the field, then back with the opposite phase (a braid)."""
     n = 2 * teeth + 1
     x = np.linspace(-margin, field + margin, n)
-    lo, hi = -margin / 2.0, field + margin / 2.0
+    lo, hi = -1.5 * margin, field + 1.5 * margin  # the spline reaches ~margin
     forward = np.column_stack([x, np.where(np.arange(n) % 2 == 0, lo, hi)])
     back = np.column_stack([x[::-1], np.where(np.arange(n) % 2 == 0, hi, lo)])
     return np.vstack([forward, back[1:-1]])
 
 
 def _loop(field: float, margin: float) -> np.ndarray:
-    """An ellipse around all anchors: each anchor is seen from every side."""
+    """A rounded square (superellipse) round the field, clearing the corner anchors: each
+    anchor is seen from every side."""
     u = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
     c, a = field / 2.0, field / 2.0 + margin
-    return np.column_stack([c + a * np.cos(u), c + 0.8 * a * np.sin(u)])
+    cu, su = np.cos(u), np.sin(u)
+    return np.column_stack([c + a * np.sign(cu) * np.sqrt(np.abs(cu)), c + a * np.sign(su) * np.sqrt(np.abs(su))])
 
 
 def _lawnmower(field: float, margin: float, lanes: int) -> np.ndarray:
@@ -62,11 +64,14 @@ def _random(field: float, margin: float, waypoints: int, rng: np.random.Generato
     return rng.uniform(-margin, field + margin, size=(max(3, waypoints), 2))
 
 
-def _chaikin_closed(p: np.ndarray, iterations: int) -> np.ndarray:
-    for _ in range(iterations):
+def _chaikin_closed(p: np.ndarray) -> np.ndarray:
+    """Cut corners until every segment is shorter than the resampling step, so the
+    polyline is the quadratic B-spline itself (no heading kinks, true curvature)."""
+    while True:
         q = np.roll(p, -1, axis=0)
+        if np.hypot(*(q - p).T).max() <= _STEP_M:
+            return p
         p = np.stack([0.75 * p + 0.25 * q, 0.25 * p + 0.75 * q], axis=1).reshape(-1, 2)
-    return p
 
 
 def control_polygon(family: str, field: float, margin: float, lanes: int, waypoints: int,
@@ -74,13 +79,13 @@ def control_polygon(family: str, field: float, margin: float, lanes: int, waypoi
     if family == "s":
         return _lissajous_s(field, margin)
     if family == "zigzag":
-        return _chaikin_closed(_zigzag(field, margin), 6)
+        return _chaikin_closed(_zigzag(field, margin))
     if family == "loop":
         return _loop(field, margin)
     if family == "lawnmower":
-        return _chaikin_closed(_lawnmower(field, margin, lanes), 6)
+        return _chaikin_closed(_lawnmower(field, margin, lanes))
     if family == "random":
-        return _chaikin_closed(_random(field, margin, waypoints, rng), 6)
+        return _chaikin_closed(_random(field, margin, waypoints, rng))
     raise ValueError(f"unknown trajectory family '{family}'")
 
 
@@ -140,12 +145,11 @@ def _resample_closed(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s, xy
 
 
-def _smooth_periodic(v: np.ndarray, width: int) -> np.ndarray:
-    if width <= 1:
-        return v
-    k = np.ones(width) / width
+def _look_ahead_max(v: np.ndarray, width: int) -> np.ndarray:
+    """Largest value within ``width`` samples either side (periodic): the robot slows down
+    before a turn, not in it."""
     padded = np.concatenate([v[-width:], v, v[:width]])
-    return np.convolve(padded, k, mode="same")[width:-width]
+    return np.lib.stride_tricks.sliding_window_view(padded, 2 * width + 1).max(axis=1)
 
 
 def build_path(polygon: np.ndarray, speed: float, max_turn_rate: float) -> LoopPath:
@@ -159,7 +163,7 @@ def build_path(polygon: np.ndarray, speed: float, max_turn_rate: float) -> LoopP
     head = np.concatenate([head, [head[-1] + closing]])
     ds = np.diff(s)
     curvature = np.abs(np.diff(head)) / ds
-    curvature = _smooth_periodic(curvature, max(1, int(round(0.3 / _STEP_M))))
+    curvature = _look_ahead_max(curvature, int(round(0.3 / _STEP_M)))
     v = np.minimum(speed, max_turn_rate / np.maximum(curvature, 1e-9))
     lap_t = np.concatenate([[0.0], np.cumsum(ds / v)])
     return LoopPath(s=s, x=xy[:, 0], y=xy[:, 1], heading=head, lap_t=lap_t)
