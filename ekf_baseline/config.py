@@ -16,7 +16,7 @@ class EKFConfig:
     # or 50 Hz); a step of another length dt adds Q * dt * predict_rate_hz, so the filter's
     # uncertainty grows the same whatever the odometry rate of the source.
     q_xy: float = 0.02  # m per step
-    q_theta: float = 0.005  # rad per step
+    q_theta: float = 0.002  # rad per step
     q_other: float = 1e-6  # variance per step on every other dimension (keeps P definite)
     q_calibration: float = 1e-9  # variance per step on range scale/offset (they barely drift)
     predict_rate_hz: float = 20.0
@@ -63,6 +63,7 @@ class EKFConfig:
     anchor_guesses: dict[str, list[float]] = field(default_factory=dict)
     survey_min_ranges: int = 20
     survey_max_ranges: int = 400  # newest kept per anchor
+    survey_min_baseline: float = 1.0  # m the robot must have moved before a fit is tried
     survey_every: int = 5  # refit after this many new ranges to an anchor
     survey_max_sigma: float = 0.5  # m: largest fit std accepted (well conditioned)
     survey_ambiguity: float = 25.0  # cost gap (chi2 units) the runner-up minimum must lose by

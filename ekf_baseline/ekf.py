@@ -359,6 +359,8 @@ class EKF:
             return
         self._survey_new[aid] = 0
         data = np.asarray(buf)
+        if np.ptp(data[:, :2], axis=0).max() < self.cfg.survey_min_baseline:
+            return  # the robot has not moved (or runs without odometry): nothing to fit
         ic, s, b = self._cal(aid)
         fit = fit_anchor(data[:, :2], data[:, 2], s, b, sigma_floor=self.cfg.range_sigma_min,
                          grid=self.cfg.survey_grid)

@@ -103,7 +103,9 @@ def fit_anchor(points, ranges, scale: float = 1.0, offset: float = 0.0, sigma_fl
     dist = np.maximum((np.asarray(ranges, dtype=float) - offset) / max(scale, 1e-3), 0.0)
     if len(dist) < 4 or not np.all(np.isfinite(points)) or not np.all(np.isfinite(dist)):
         return None
-    seeds = _grid_minima(points, dist, grid)
+    # The grid only finds basins: a subsample bounds its cost on long surveys.
+    step = max(1, len(dist) // 150)
+    seeds = _grid_minima(points[::step], dist[::step], grid)
     if not seeds:
         return None
     # Residual scale from the best seed (L1 grid minimum), refined once, then held fixed so
