@@ -200,6 +200,16 @@ def test_initializer_recomputes_only_every_k():
     _feed(init, "e", line, _ranges(rng, line))
     # 60 ranges, the first solve at min_ranges, then one per 5 new ranges
     assert init.solves <= 1 + (60 - init.min_ranges) // 5 + 1
+    # a path that never turns: the backoff caps solves at about one per 20 ranges
+    init = AnchorInitializer(recompute_every=5, max_backoff=4)
+    line = _line(400)
+    assert _feed(init, "e", line, _ranges(rng, line)) is None
+    assert init.solves <= 400 // 20 + 5
+    # a forced re-solve after a calibration change
+    before = init.solves
+    init.set_calibration(1.0, 0.0)
+    init.try_initialize("e")
+    assert init.solves == before + 1
 
 
 def _long_ranger(rng, path, scale, offset=0.0, noise=0.1):

@@ -37,6 +37,7 @@ LOSSES = ("soft_l1", "huber", "cauchy", "linear")
 # Eigenvalue caps keep covariances finite (never inf/NaN) in degenerate directions.
 _MAX_VAR = 1e8
 _MIN_VAR = 1e-8
+_FORCE = 1 << 30  # new_since_solve value that forces the next try_initialize to solve
 
 
 @dataclass
@@ -109,7 +110,8 @@ def robust_cost(res: np.ndarray, scale: float, loss: str = "soft_l1") -> np.ndar
 
 def _residuals(cands: np.ndarray, robot_xy: np.ndarray, ranges: np.ndarray) -> np.ndarray:
     """(K, N) predicted minus measured range for K candidate anchors."""
-    return np.linalg.norm(cands[:, None, :] - robot_xy[None, :, :], axis=2) - ranges[None, :]
+    return np.hypot(cands[:, None, 0] - robot_xy[None, :, 0],
+                    cands[:, None, 1] - robot_xy[None, :, 1]) - ranges[None, :]
 
 
 # --------------------------------------------------------------------------------------------
@@ -199,7 +201,7 @@ def _irls(starts, robot_xy, ranges, scale, loss, iters=25) -> np.ndarray:
     lam = 1e-3
     for _ in range(iters):
         diff = x[:, None, :] - robot_xy[None, :, :]
-        dist = np.maximum(np.linalg.norm(diff, axis=2), 1e-6)
+        dist = np.maximum(np.hypot(diff[..., 0], diff[..., 1]), 1e-6)
         f = dist - ranges[None, :]
         J = diff / dist[..., None]
         w = _rho_prime((f / scale) ** 2, loss)
@@ -298,11 +300,12 @@ def multilaterate(robot_xy: np.ndarray, ranges: np.ndarray, robust_scale_m: floa
     p, r = _clean(robot_xy, ranges)
     scale = float(robust_scale_m) if robust_scale_m and robust_scale_m > 0 else 0.5
     loss = loss if loss in LOSSES else "soft_l1"
-    if len(r) < 3 or baseline_m(p) < 1e-3:
+    base = baseline_m(p) if len(r) >= 3 else 0.0
+    if base < 1e-3:
         return []
     rng = np.random.default_rng(seed)
     centroid, axis, _ = path_axis(p)
-    cands = [_pair_intersections(p, r, rng, n_pairs, 0.25 * baseline_m(p)), _ring(p, r, n_ring)]
+    cands = [_pair_intersections(p, r, rng, n_pairs, 0.25 * base), _ring(p, r, n_ring)]
     lin = linear_solution(p, r)
     if lin is not None and np.all(np.isfinite(lin)):
         cands.append(lin[None])
@@ -389,7 +392,7 @@ def assess(hyps: list[Hypothesis], robust_scale_m: float = 0.5,
 
 def valley_extent(xy: np.ndarray, robot_xy: np.ndarray, ranges: np.ndarray,
                   robust_scale_m: float = 0.5, *, loss: str = "soft_l1", chi2: float = 4.0,
-                  n_angles: int = 360) -> float:
+                  n_angles: int = 180) -> float:
     """How far from ``xy`` the cost stays within ``chi2`` (same units as ``assess``) along
     the shortest range's circle: a 1-D profile of the cost valley.
 
@@ -454,6 +457,8 @@ class _Track:
     xy: list[np.ndarray] = field(default_factory=list)
     r: list[float] = field(default_factory=list)
     new_since_solve: int = 0
+    interval: float = 0.0               # ranges to wait before the next solve (backoff)
+    geometry_at_solve: tuple[float, float] = (0.0, 0.0)  # (straightness, baseline) then
     solved_once: bool = False
     latest: AnchorInit | None = None    # last computed result, ambiguous or not
     resolved: AnchorInit | None = None  # first unambiguous result; sticky
@@ -470,7 +475,11 @@ class AnchorInitializer:
       max_window=150       ranges kept per anchor; when full the older half is thinned by
                            two, so the batch keeps its old baseline at bounded cost
       robust_scale_m=0.5   loss scale and inlier unit (about the range noise sigma)
-      recompute_every=5    re-solve only after this many new ranges (cheap at every call)
+      recompute_every=5    re-solve only after this many new ranges (cheap at every call);
+                           each unresolved solve stretches the interval by 1.5x, up to
+                           max_backoff x recompute_every, so a robot that never turns does
+                           not pay a solve every few ranges for the whole log
+      max_backoff=4        (a bend or a longer baseline since the last solve ends the wait)
       resolve_chi2=12.0    likelihood-ratio threshold that a mirror/competitor must exceed
       max_sigma_m=2.0      the winner's worst one-sigma must be below this to be returned
       max_extent_m=1.5     ...and its cost valley (``valley_extent``) no longer than this:
@@ -490,7 +499,7 @@ class AnchorInitializer:
     """
 
     def __init__(self, min_ranges: int = 10, min_baseline_m: float = 4.0, max_window: int = 150,
-                 robust_scale_m: float = 0.5, *, recompute_every: int = 5,
+                 robust_scale_m: float = 0.5, *, recompute_every: int = 5, max_backoff: int = 4,
                  resolve_chi2: float = 12.0, max_sigma_m: float = 2.0,
                  max_extent_m: float = 1.5, min_inlier_fraction: float = 0.6,
                  fit_scale: bool = False, max_scale_sigma: float = 0.02,
@@ -501,6 +510,7 @@ class AnchorInitializer:
         self.max_window = max(int(max_window), self.min_ranges, 8)
         self.robust_scale_m = float(robust_scale_m) if robust_scale_m > 0 else 0.5
         self.recompute_every = max(int(recompute_every), 1)
+        self.max_backoff = max(int(max_backoff), 1)
         self.resolve_chi2 = float(resolve_chi2)
         self.max_sigma_m = float(max_sigma_m)
         self.max_extent_m = float(max_extent_m)
@@ -556,7 +566,7 @@ class AnchorInitializer:
                 continue
             if len(xy) == len(tr.t) and np.all(np.isfinite(xy)):
                 tr.xy = list(xy)
-                tr.new_since_solve = max(tr.new_since_solve, self.recompute_every)
+                tr.new_since_solve = _FORCE
 
     def set_calibration(self, scale: float = 1.0, offset: float = 0.0) -> None:
         """Ranges are corrected as (range - offset) / scale before solving. Ignored when not
@@ -569,7 +579,7 @@ class AnchorInitializer:
             return
         self.range_scale, self.range_offset = scale, offset
         for tr in self._tracks.values():
-            tr.new_since_solve = max(tr.new_since_solve, self.recompute_every)
+            tr.new_since_solve = _FORCE
 
     def batch(self, anchor: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, robot_xy, ranges) currently held for ``anchor``."""
@@ -600,7 +610,8 @@ class AnchorInitializer:
             return None
         if tr.resolved is not None:
             return tr.resolved
-        if not tr.solved_once or tr.new_since_solve >= self.recompute_every:
+        if not tr.solved_once or tr.new_since_solve >= max(tr.interval, self.recompute_every) \
+                or (tr.new_since_solve >= self.recompute_every and self._geometry_changed(tr)):
             tr.latest = self._solve(anchor, tr)
             if tr.latest is not None and not tr.latest.ambiguous and self._good(tr.latest):
                 tr.resolved = tr.latest
@@ -609,6 +620,16 @@ class AnchorInitializer:
         if res is None or not self._good(res):
             return None
         return res if (allow_ambiguous or not res.ambiguous) else None
+
+    def _geometry_changed(self, tr: _Track) -> bool:
+        """The path bent or grew since the last solve: worth solving before the backoff ends."""
+        s0, b0 = tr.geometry_at_solve
+        s1, b1 = self._geometry(np.asarray(tr.xy))
+        return s1 > s0 + 0.05 or b1 > 1.25 * b0
+
+    @staticmethod
+    def _geometry(p: np.ndarray) -> tuple[float, float]:
+        return path_axis(p)[2], baseline_m(p)
 
     def _good(self, res: AnchorInit) -> bool:
         return res.fit_sigma_m <= self.max_sigma_m and res.inlier_fraction >= self.min_inlier_fraction
@@ -622,6 +643,9 @@ class AnchorInitializer:
             return None
         self.solves += 1
         tr.solved_once, tr.new_since_solve = True, 0
+        tr.geometry_at_solve = self._geometry(p)
+        tr.interval = min(max(tr.interval, self.recompute_every / 1.5) * 1.5,
+                          self.max_backoff * self.recompute_every)
         hyps = multilaterate(p, r, self.robust_scale_m, loss=self.loss, seed=self.seed)
         plausible, ambiguous = assess(hyps, self.robust_scale_m, self.resolve_chi2)
         if not plausible:
