@@ -324,3 +324,15 @@ def test_plaza_every_beacon_initialised_on_the_right_side(name, seconds):
     # minimum would be tens of metres off.
     assert max(errs.values()) < 8.0
     assert all(np.all(np.isfinite(f.cov)) for f in found.values())
+
+
+def test_module_does_not_import_gtsam():
+    import ast
+    import inspect
+
+    import rosam.smoother.anchor_init as mod
+
+    tree = ast.parse(inspect.getsource(mod))
+    names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert names <= {"__future__", "math", "dataclasses", "typing", "numpy", "scipy"}
