@@ -10,7 +10,7 @@ class SmootherConfig:
     lag_s: float = 10.0
     # Keyframes: a pose variable every keyframe_s of data (or keyframe_m driven, whichever
     # first); the odometry between is composed into one factor with its noise grown.
-    keyframe_s: float = 1.0
+    keyframe_s: float = 0.5
     keyframe_m: float = 2.0
     # Range measurement model: z = scale * distance + offset + noise.
     range_sigma: float = 0.5
@@ -19,7 +19,7 @@ class SmootherConfig:
     gate_sigma: float = 4.0  # innovation gate |y| / sqrt(S) before a range factor is added
     gate_after_s: float = 5.0  # gate only once the anchor has been in the graph this long
     # Odometry noise (variance grows with the motion: a random walk per metre and per radian).
-    odom_sigma_xy_per_sqrt_m: float = 0.05
+    odom_sigma_xy_per_sqrt_m: float = 0.02
     odom_sigma_theta_per_sqrt_m: float = 0.01
     odom_sigma_theta_per_sqrt_rad: float = 0.05
     odom_sigma_floor: float = 1e-3

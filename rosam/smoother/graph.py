@@ -15,16 +15,18 @@ import numpy as np
 from . import factors as F
 
 
+# gtsam.Symbol layout (char in the top byte, index below), computed here without a call
+# into the bindings: these run several times per event.
 def X(i: int) -> int:
-    return gtsam.symbol("x", i)
+    return (ord("x") << 56) | i
 
 
 def L(j: int) -> int:
-    return gtsam.symbol("l", j)
+    return (ord("l") << 56) | j
 
 
 def C(j: int) -> int:
-    return gtsam.symbol("c", j)
+    return (ord("c") << 56) | j
 
 
 @dataclass(slots=True)
@@ -76,19 +78,3 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     params.setRelativeErrorTol(1e-6)
     params.setAbsoluteErrorTol(1e-6)
     return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-
-
-def finite_values(values: gtsam.Values) -> bool:
-    """True when no value of a solve is NaN or inf (a failed solve must never be adopted)."""
-    for k in values.keys():
-        ch = gtsam.Symbol(k).chr()
-        if ch == ord("x"):
-            p = values.atPose2(k)
-            v = (p.x(), p.y(), p.theta())
-        elif ch == ord("l"):
-            v = values.atPoint2(k)
-        else:
-            v = values.atVector(k)
-        if not np.all(np.isfinite(v)):
-            return False
-    return True

@@ -40,7 +40,7 @@ from rosam.core.trajectory import Trajectory
 from . import factors as F
 from .anchor_init import AnchorInitializer
 from .config import SmootherConfig
-from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between, finite_values,
+from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
 from .motion import (Increment, MotionNoise, adjoint, between_many, compose, compose_many,
                      interpolate_relative, inverse, odometry_step)
@@ -103,6 +103,7 @@ class Smoother:
         self._kf_cov_index = -1
         self._anchors_out: dict[str, AnchorEstimate] = {}
         self._refined = False
+        self._first_cov = np.diag([cfg.first_pose_sigma_xy ** 2] * 2 + [cfg.first_pose_sigma_theta ** 2])
         self._good_ranges = 0  # ranges in the graph at the last successful update
         self._refine_only: list[RangeRecord] = []  # buffered ranges on keyframes already marginalised
 
@@ -183,8 +184,7 @@ class Smoother:
         try:
             graph, values = self._full_graph()
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
-            if finite_values(result):
-                self._adopt(result, range(len(self._kf_pose)))
+            if self._adopt(result, range(len(self._kf_pose))):
                 try:
                     marg = gtsam.Marginals(graph, result)
                     for a, j in self._anchor_index.items():
@@ -428,8 +428,7 @@ class Smoother:
         graph, values = self._full_graph()
         try:
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
-            if finite_values(result):
-                self._adopt(result, range(len(self._kf_pose)))
+            self._adopt(result, range(len(self._kf_pose)))
         except SOLVER_ERRORS as e:
             self._internal_error(e)
         self._phase = "incremental"
@@ -449,6 +448,10 @@ class Smoother:
             self._internal_error(e)
             self._recover()
         self._update_marginals(anchors=True)
+        # Anchors first seen from now on are multilaterated on calibrated ranges.
+        cal = self._calib.get(C(0))
+        if cal is not None and hasattr(self._init, "set_calibration"):
+            self._init.set_calibration(float(cal[0]), float(cal[1]))
 
     def _full_graph(self, first: int = 0):
         """Every recorded factor (from keyframe ``first`` on) and the current values."""
@@ -476,18 +479,29 @@ class Smoother:
             v.insert(ck, c)
         return v
 
-    def _adopt(self, values: gtsam.Values, kf_indices) -> None:
+    def _adopt(self, values: gtsam.Values, kf_indices) -> bool:
+        """Take poses, anchors and calibration from a solve, all or nothing: a solve with
+        any non-finite value is refused (an estimator never emits NaN)."""
+        poses = {}
         for i in kf_indices:
-            if values.exists(X(i)):
-                p = values.atPose2(X(i))
-                self._kf_pose[i] = np.array([p.x(), p.y(), p.theta()])
-        for a, j in self._anchor_index.items():
-            if values.exists(L(j)):
-                self._anchor_xy[a] = np.asarray(values.atPoint2(L(j)), dtype=float)
-        for ck in self._calib:
-            if values.exists(ck):
-                self._calib[ck] = np.asarray(values.atVector(ck), dtype=float)
+            k = X(i)
+            if values.exists(k):
+                p = values.atPose2(k)
+                poses[i] = (p.x(), p.y(), p.theta())
+        anchors = {a: values.atPoint2(L(j)) for a, j in self._anchor_index.items() if values.exists(L(j))}
+        calib = {ck: values.atVector(ck) for ck in self._calib if values.exists(ck)}
+        flat = [v for p in poses.values() for v in p] + [float(v) for a in anchors.values() for v in a] \
+            + [float(v) for c in calib.values() for v in c]
+        if not all(math.isfinite(v) for v in flat):
+            return False
+        for i, p in poses.items():
+            self._kf_pose[i] = np.array(p)
+        for a, xy in anchors.items():
+            self._anchor_xy[a] = np.asarray(xy, dtype=float)
+        for ck, c in calib.items():
+            self._calib[ck] = np.asarray(c, dtype=float)
         self._publish_anchors()
+        return True
 
     # ------------------------------------------------------------------ incremental solver
     @staticmethod
@@ -529,12 +543,11 @@ class Smoother:
 
     def _read_estimate(self) -> None:
         est = self._isam.calculateEstimate()
-        if not finite_values(est):
-            raise RuntimeError("the smoother's estimate is not finite")
         n = len(self._kf_pose)
         while self._window_lo < n - 1 and not est.exists(X(self._window_lo)):
             self._window_lo += 1
-        self._adopt(est, range(self._window_lo, n))
+        if not self._adopt(est, range(self._window_lo, n)):
+            raise RuntimeError("the smoother's estimate is not finite")
 
     def _update_marginals(self, anchors: bool) -> None:
         if self._isam is None:
@@ -602,7 +615,7 @@ class Smoother:
 
     # ------------------------------------------------------------------ helpers
     def _startup_cov(self) -> np.ndarray:
-        return np.diag([self.cfg.first_pose_sigma_xy ** 2] * 2 + [self.cfg.first_pose_sigma_theta ** 2])
+        return self._first_cov
 
     def _internal_error(self, e: Exception, counted: bool = True) -> None:
         key = "solver_errors" if not counted else "internal_errors"
