@@ -8,7 +8,7 @@ carry them in the same line as the ranges); later announcements are counted, not
 """
 from __future__ import annotations
 
-from rosam.core.events import Event
+from rosam.core.events import Event, RangeEvent
 from rosam.core.source import KnownAnchor, Problems
 from rosam.live.config import LiveConfig
 from rosam.live.formats import make_odometry_parser, make_parser
@@ -32,7 +32,7 @@ class StreamDecoder:
             self.problems.add("unknown port", f"data from unknown port {port!r} ignored")
             return []
         events = parser.feed(data, t)
-        if events and self.anchors_at_start is None:
+        if self.anchors_at_start is None and any(isinstance(e, RangeEvent) for e in events):
             self.anchors_at_start = self._merged_anchors()
         elif self.anchors_at_start is not None:
             self._note_late_anchors(parser)

@@ -3,6 +3,7 @@
     {"format": "rosam-recording", "version": 1, "device_format": "dwm1001",
      "clock": "CLOCK_MONOTONIC seconds (time.monotonic())", "started_unix": 1700000000.0,
      "port": "/dev/ttyACM0", "odom_port": null, "known_anchors": [{"id","x","y","sigma"}...],
+     "start_pose": [x, y, theta] or null,
      "live": {...the [live] settings used...}}
     {"t": 8123.456789, "port": "uwb", "data": "DIST,4,AN0,..."}      text formats: the bytes as
     {"t": 8123.501234, "port": "odom", "data": "ODOM,8123.5,0.05,0.001\\n"}   latin-1 text
@@ -43,7 +44,7 @@ class RecordingWriter:
 
     def __init__(self, path: str | Path, device_format: str, binary: bool, live: LiveConfig,
                  port: str | None = None, odom_port: str | None = None,
-                 file_anchors: list[KnownAnchor] = ()):
+                 file_anchors: list[KnownAnchor] = (), start_pose=None):
         self.path = Path(path)
         self.binary = binary
         try:
@@ -56,6 +57,7 @@ class RecordingWriter:
             "format": FORMAT, "version": VERSION, "device_format": device_format, "clock": CLOCK,
             "started_unix": time.time(), "port": port, "odom_port": odom_port,
             "known_anchors": [dataclasses.asdict(a) for a in file_anchors],
+            "start_pose": list(start_pose) if start_pose is not None else None,
             "live": dataclasses.asdict(live),
         })
 
@@ -134,6 +136,11 @@ class RecordingSource(Source):
         super().__init__(SourceMeta(name=f"recording:{path.name}", finite=True,
                                     description=f"rosam live recording ({self.device_format})"))
         self.meta.known_anchors = self._scan_start_anchors()
+        sp = header.get("start_pose")
+        try:
+            self.meta.start_pose = None if sp is None else tuple(float(v) for v in sp)[:3]
+        except (TypeError, ValueError):
+            raise SourceError(f"{path}: malformed start_pose in the recording header") from None
 
     def _decoder(self, problems: Problems) -> StreamDecoder:
         return StreamDecoder(self.device_format, self.live, self.file_anchors, problems)

@@ -1,0 +1,294 @@
+"""The live loop: ports -> (record, parse) -> queue -> estimators -> JSON poses on stdout.
+
+Reader threads hand raw chunks to ``Ingest``, which under one lock stamps them (one clock),
+appends them to the recording, then parses them; so the recording's order is the events'
+order, and a replay (``replay_batches``) meets the same batches. The main thread takes the
+batches off the queue, feeds every estimator and prints one JSON pose per estimator per
+batch, flushed per line:
+
+    {"estimator": "ekf", "t": 8123.45, "x": 1.2, "y": 3.4, "theta": 0.1, "cov": [[...3x3...]]}
+
+``cov`` is null when the estimator gives none. Estimators are built when the first range
+arrives, with the anchors known by then (anchors file + positions the device announced);
+odometry that came before it is held and then fed in order, as a replay would feed it.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import queue
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rosam.core.errors import RosamError
+from rosam.core.events import Event
+from rosam.core.source import EstimatorContext, KnownAnchor, Problems
+from rosam.core.stream import checked_events
+from rosam.core.tum import write_tum
+from rosam.estimators import ESTIMATORS, make_estimator
+from rosam.live.clock import now
+from rosam.live.decoder import ODOM, UWB, StreamDecoder
+
+
+@dataclass
+class Batch:
+    t: float  # arrival stamp of the chunk these events came from
+    events: list[Event]
+
+
+@dataclass
+class LiveOptions:
+    port: str
+    device_format: str
+    estimators: list[str]
+    baud: int | None = None
+    anchors: list[KnownAnchor] = field(default_factory=list)
+    odom_port: str | None = None  # a serial path, or udp:PORT
+    record: str | None = None
+    viewer: str = "none"
+    init: bool = False
+    duration_s: float | None = None
+    tum_dir: str | None = None
+    start_pose: tuple[float, float, float] | None = None  # where the robot starts, if known
+
+
+class Ingest:
+    """The sink of the reader threads (see serial_reader.Sink)."""
+
+    def __init__(self, decoder: StreamDecoder, recorder, q: queue.Queue, log):
+        self.decoder, self.recorder, self.q, self.log = decoder, recorder, q, log
+        self.lock = threading.Lock()
+        self.chunks = 0
+        self.gaps: list[float] = []
+
+    def chunk(self, port: str, data: bytes) -> None:
+        with self.lock:
+            t = now()
+            if self.recorder is not None:
+                self.recorder.chunk(t, port, data)  # before parsing: a crash loses nothing
+            self.chunks += 1
+            events = self.decoder.decode(t, port, data)
+            if events:
+                self.q.put(Batch(t, events))
+
+    def lost(self, port: str, why: str) -> None:
+        with self.lock:
+            if self.recorder is not None:
+                self.recorder.marker(now(), port, "lost")
+        self.log(f"{port} port lost ({why}); reopening, estimators keep their state")
+
+    def reopened(self, port: str, gap_s: float) -> None:
+        with self.lock:
+            if self.recorder is not None:
+                self.recorder.marker(now(), port, "reopened")
+            self.decoder.reopened(port)
+            self.gaps.append(gap_s)
+        self.log(f"{port} port back after a gap of {gap_s:.2f} s")
+
+
+def pose_record(name: str, est) -> dict | None:
+    if est is None:
+        return None
+    p = np.asarray(est.pose, dtype=float)
+    if not np.all(np.isfinite(p)):
+        return None  # an estimator never emits NaN; if one tried, nothing is printed
+    cov = None
+    if est.cov is not None:
+        c = np.asarray(est.cov, dtype=float)
+        cov = c.tolist() if np.all(np.isfinite(c)) else None
+    return {"estimator": name, "t": float(est.t), "x": float(p[0]), "y": float(p[1]),
+            "theta": float(p[2]), "cov": cov}
+
+
+class EstimatorBank:
+    """The estimators of one run, fed batch by batch; shared by live runs and replays."""
+
+    def __init__(self, names: list[str], config, problems: Problems, out=None, viewer=None, start_pose=None):
+        self.names, self.config, self.problems = names, config, problems
+        self.start_pose = start_pose
+        self.out, self.viewer = out, viewer
+        self.estimators: dict | None = None
+        self.latencies: dict[str, list[float]] = {n: [] for n in names}
+        self.poses: list[dict] = []
+        self.keep_poses = out is None
+
+    def start(self, anchors: list[KnownAnchor]) -> None:
+        ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False)
+        self.estimators = {n: make_estimator(n, self.config, ctx) for n in self.names}
+        if self.viewer is not None:
+            self.viewer.anchors(anchors)
+
+    def feed(self, batch: Batch) -> None:
+        events = list(checked_events(batch.events, self.problems))
+        if self.viewer is not None:
+            self.viewer.ranges(batch.t, events)
+        for name, est in self.estimators.items():
+            for ev in events:
+                est.process(ev)
+            estimate = est.estimate()
+            rec = pose_record(name, estimate)
+            if rec is None:
+                continue
+            if self.out is not None:
+                self.out.write(json.dumps(rec) + "\n")
+                self.out.flush()
+                self.latencies[name].append(now() - batch.t)
+            if self.keep_poses:
+                self.poses.append(rec)
+            if self.viewer is not None:
+                self.viewer.pose(name, estimate)
+
+    def finish(self, tum_base: Path | None, log) -> dict[str, Path]:
+        written = {}
+        for name, est in (self.estimators or {}).items():
+            try:
+                est.finish()
+                traj = est.final_trajectory()
+            except Exception as e:  # noqa: BLE001 - one estimator's failure must not lose the others'
+                log(f"{name}: could not finish: {e}")
+                continue
+            if tum_base is not None:
+                path = tum_base.parent / f"{tum_base.name}.{name}.tum"
+                write_tum(path, traj)
+                written[name] = path
+        return written
+
+
+def check_estimators(names: list[str]) -> None:
+    """Fail at start, not at the first range, when an estimator cannot be imported."""
+    for n in names:
+        module, cls, _, _ = ESTIMATORS[n]
+        try:
+            getattr(importlib.import_module(module), cls)
+        except (ImportError, AttributeError) as e:
+            raise RosamError(f"estimator '{n}' is not available: {e}") from None
+
+
+def replay_batches(source) -> list[Batch]:
+    """A recording's events in the batches the live loop saw (one batch per chunk: its
+    events share the chunk's arrival stamp, and stamps strictly increase between chunks)."""
+    batches: list[Batch] = []
+    for ev in source:
+        if batches and batches[-1].t == ev.t:
+            batches[-1].events.append(ev)
+        else:
+            batches.append(Batch(ev.t, [ev]))
+    return batches
+
+
+def replay_poses(recording_path, config, names: list[str]) -> list[dict]:
+    """The poses a live run printed, recomputed from its recording."""
+    from rosam.sources.logfile import open_log
+    src = open_log(str(recording_path), {}, config)
+    bank = EstimatorBank(names, config, src.problems, start_pose=src.meta.start_pose)
+    bank.start(src.meta.known_anchors)
+    for b in replay_batches(src):
+        bank.feed(b)
+    return bank.poses
+
+
+def percentile_ms(values, q) -> float:
+    return float(np.percentile(np.asarray(values) * 1e3, q)) if values else math.nan
+
+
+def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out=sys.stdout, err=sys.stderr):
+    """Run until ``stop`` is set (SIGINT/SIGTERM in the command) or ``duration_s`` passes."""
+    from rosam.live.formats import make_parser
+    from rosam.live.recording import RecordingWriter
+    from rosam.live.serial_reader import SerialReader, UdpReader, check_serial
+    from rosam.live.viewer import make_viewer
+
+    live = config.live
+    stop = stop or threading.Event()
+    log = lambda msg: print(f"rosam live: {msg}", file=err, flush=True)  # noqa: E731
+    check_estimators(opts.estimators)
+    problems = Problems()
+    decoder = StreamDecoder(opts.device_format, live, opts.anchors, problems)
+    baud = opts.baud or live.baud
+    first = check_serial(opts.port, baud, live)
+    recorder = None
+    if opts.record:
+        recorder = RecordingWriter(opts.record, opts.device_format, make_parser(opts.device_format).binary,
+                                   live, opts.port, opts.odom_port, opts.anchors, opts.start_pose)
+    q: queue.Queue = queue.Queue()
+    ingest = Ingest(decoder, recorder, q, log)
+    init = [b"\r\r", b"lec\r"] if opts.init else []
+    readers = [SerialReader(UWB, opts.port, baud, ingest, stop, live, first, init)]
+    if opts.odom_port:
+        readers.append(_odom_reader(opts.odom_port, baud, ingest, stop, live))
+    viewer = make_viewer(opts.viewer, live.viewer_trail, err)
+    bank = EstimatorBank(opts.estimators, config, problems, out, viewer, opts.start_pose)
+    for r in readers:
+        r.start()
+    log(f"reading {opts.port} ({opts.device_format}) into {', '.join(opts.estimators)}")
+    t_end = None if opts.duration_s is None else now() + opts.duration_s
+    try:
+        _consume(q, bank, decoder, stop, t_end)
+    finally:
+        stop.set()
+        for r in readers:
+            r.join(timeout=1.0)
+        if recorder is not None:
+            recorder.close()
+        tum_base = _tum_base(opts)
+        written = bank.finish(tum_base, log)
+        viewer.close()
+        _summary(log, ingest, problems, bank, written)
+    return bank
+
+
+def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> None:
+    held: list[Batch] = []  # odometry before the first range waits for the estimators
+    while not stop.is_set():
+        if t_end is not None and now() >= t_end:
+            return
+        try:
+            batch = q.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        if bank.estimators is None:
+            if decoder.anchors_at_start is None:
+                held.append(batch)
+                continue
+            bank.start(decoder.anchors_at_start)
+            for b in held:
+                bank.feed(b)
+        bank.feed(batch)
+
+
+def _odom_reader(spec: str, baud: int, ingest, stop, live):
+    from rosam.live.serial_reader import SerialReader, UdpReader, check_serial
+    if spec.startswith("udp:"):
+        try:
+            port = int(spec[4:])
+        except ValueError:
+            raise RosamError(f"bad odometry port {spec!r}: expected udp:PORT") from None
+        return UdpReader(ODOM, port, ingest, stop, live)
+    return SerialReader(ODOM, spec, baud, ingest, stop, live, check_serial(spec, baud, live))
+
+
+def _tum_base(opts: LiveOptions) -> Path:
+    if opts.tum_dir:
+        return Path(opts.tum_dir) / "rosam-live"
+    if opts.record:
+        p = Path(opts.record)
+        return p.parent / p.stem
+    return Path("rosam-live")
+
+
+def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, written) -> None:
+    log(f"{ingest.chunks} chunks read, {len(ingest.gaps)} reopen(s)"
+        + (f" (gaps {', '.join(f'{g:.2f} s' for g in ingest.gaps)})" if ingest.gaps else ""))
+    if problems:
+        log(f"skipped input: {problems.summary()}")
+    for name, lat in bank.latencies.items():
+        if lat:
+            log(f"{name}: {len(lat)} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
+                f"p99 {percentile_ms(lat, 99):.2f} ms")
+    for name, path in written.items():
+        log(f"{name}: trajectory written to {path}")
