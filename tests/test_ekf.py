@@ -1,0 +1,194 @@
+"""Unit tests of the reference EKF: Jacobians, gate and reset, NaN-proofing, time order,
+gauge options and the survey initialisation. Every random generator is seeded."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from ekf_baseline.config import EKFConfig
+from ekf_baseline.ekf import EKF
+from ekf_baseline.models import constant_velocity_motion, odometry_motion, range_model
+from ekf_baseline.multilateration import fit_anchor
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.source import EstimatorContext, KnownAnchor
+
+
+def numeric_jacobian(f, x, eps=1e-6):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for i in range(len(x)):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((np.asarray(f(x + d)) - np.asarray(f(x - d))) / (2 * eps))
+    return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("robot", [[1.0, -2.0, 0.3, 0.7, 0.2], [0.0, 0.0, -2.9, -0.4, 1.1]])
+def test_motion_jacobians_match_finite_differences(robot):
+    _, F = odometry_motion(robot, 0.35, 0.12)
+    assert np.allclose(F, numeric_jacobian(lambda r: odometry_motion(r, 0.35, 0.12)[0], robot), atol=1e-6)
+    _, F = constant_velocity_motion(robot, 0.05)
+    assert np.allclose(F, numeric_jacobian(lambda r: constant_velocity_motion(r, 0.05)[0], robot), atol=1e-6)
+
+
+def test_range_jacobian_matches_finite_differences():
+    # full argument vector: robot x, y, anchor x, y, scale, offset
+    def h(v):
+        return range_model(v[0:2], v[2:4], v[4], v[5])[0]
+
+    v = np.array([1.0, 2.0, 4.5, -1.0, 1.07, 0.3])
+    _, d_rob, d_anc, d_cal = range_model(v[0:2], v[2:4], v[4], v[5])
+    assert np.allclose(np.concatenate([d_rob, d_anc, d_cal]), numeric_jacobian(h, v)[0], atol=1e-6)
+
+
+def _known_ekf(**cfg):
+    c = dataclasses.replace(EKFConfig(range_sigma_adaptive=False, range_sigma=0.1), **cfg)
+    ctx = EstimatorContext(start_pose=(0.0, 0.0, 0.0), known_anchors=(KnownAnchor("A", 5.0, 0.0, 0.1),))
+    return EKF(c, ctx)
+
+
+def test_outlier_burst_is_gated_and_three_rejections_reset_the_anchor_block():
+    ekf = _known_ekf()
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for _ in range(40):
+        t += 0.05
+        ekf.process(RangeEvent(t, "A", 5.0 + rng.normal(0, 0.1)))
+    assert ekf.stats.ranges_used >= 35
+    i = ekf.anchor_index["A"]
+    before, rejected = ekf.x.copy(), ekf.stats.ranges_rejected
+    for k in range(3):  # a burst of multipath outliers, metres long
+        t += 0.05
+        ekf.process(RangeEvent(t, "A", 12.0))
+        assert ekf.accepted is False and ekf.nis > ekf.cfg.gate
+    assert ekf.stats.extra["gate_resets"] == 1
+    assert np.allclose(ekf.x[5:], before[5:])  # rejected ranges never move the map
+    assert np.allclose(ekf.P[i:i + 2, i:i + 2], 0.01 * np.eye(2))  # back to its initial (0.1 m)^2
+    assert np.allclose(np.delete(ekf.P[i:i + 2, :], [i, i + 1], axis=1), 0.0)  # no cross terms
+    for _ in range(3):
+        t += 0.05
+        ekf.process(RangeEvent(t, "A", 12.0))
+    assert ekf.stats.extra["gate_resets"] == 2 and ekf.stats.ranges_rejected == rejected + 6
+    t += 0.05
+    ekf.process(RangeEvent(t, "A", 5.0))  # the truth is accepted again after the burst
+    assert ekf.accepted is True
+    assert ekf.y is not None and ekf.S > 0 and ekf.nis == pytest.approx(ekf.y ** 2 / ekf.S)
+
+
+def test_range_zero_at_the_anchor_position_gives_no_nan():
+    ctx = EstimatorContext(start_pose=(2.0, 3.0, 0.0), known_anchors=(KnownAnchor("A", 2.0, 3.0, 0.3),))
+    for mode in ("global", "per_anchor", "off"):
+        ekf = EKF(EKFConfig(range_calibration=mode), ctx)
+        for k in range(20):
+            ekf.process(RangeEvent(0.1 * k, "A", 0.0))
+            ekf.process(OdometryEvent(0.1 * k + 0.05, 0.0, 0.0))
+        est = ekf.estimate()
+        assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))
+        assert np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))
+        assert np.min(np.linalg.eigvalsh(ekf.P)) > -1e-9
+
+
+def test_unknown_anchor_guess_at_robot_and_bad_values_never_nan():
+    ekf = EKF(EKFConfig(anchor_init="unknown", anchor_guesses={"B": [0.0, 0.0]}), EstimatorContext())
+    for k, r in enumerate([0.0, float("nan"), -1.0, 1e9, 0.0, float("inf")]):
+        ekf.process(RangeEvent(0.1 * k, "B", r))
+    ekf.process(OdometryEvent(1.0, float("nan"), 0.0))
+    assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))
+
+
+def test_events_older_than_the_last_are_dropped_and_counted():
+    ekf = _known_ekf()
+    ekf.process(OdometryEvent(1.0, 0.1, 0.0))
+    ekf.process(RangeEvent(0.5, "A", 4.0))
+    ekf.process(OdometryEvent(0.9, 0.1, 0.0))
+    assert ekf.stats.events_dropped == 2
+    assert ekf.stats.ranges_used == 0
+    assert ekf.estimate().t == 1.0
+
+
+def test_odometry_drives_prediction_and_sets_v_w():
+    ekf = EKF(EKFConfig(), EstimatorContext(start_pose=(0.0, 0.0, 0.0)))
+    ekf.process(OdometryEvent(0.0, 0.0, 0.0))
+    for k in range(1, 11):
+        ekf.process(OdometryEvent(0.1 * k, 0.05, 0.0))
+    assert ekf.x[0] == pytest.approx(0.5) and ekf.x[3] == pytest.approx(0.5) and ekf.x[4] == 0.0
+    assert len(ekf.final_trajectory()) == 11
+
+
+def test_ranges_only_constant_velocity_tracks_a_moving_robot():
+    anchors = {"0": (0.0, 0.0), "1": (10.0, 0.0), "2": (0.0, 10.0), "3": (10.0, 10.0)}
+    ctx = EstimatorContext(start_pose=(2.0, 5.0, 0.0),
+                           known_anchors=tuple(KnownAnchor(a, x, y, 0.0) for a, (x, y) in anchors.items()))
+    ekf = EKF(EKFConfig(range_sigma=0.05), ctx)
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for k in range(400):  # 0.5 m/s along x, 20 Hz round-robin, no odometry at all
+        t += 0.05
+        a = str(k % 4)
+        p = np.array([2.0 + 0.5 * t, 5.0])
+        ekf.process(RangeEvent(t, a, float(np.linalg.norm(p - anchors[a])) + rng.normal(0, 0.05)))
+    assert np.linalg.norm(ekf.x[:2] - [2.0 + 0.5 * t, 5.0]) < 0.2
+    assert ekf.x[3] == pytest.approx(0.5, abs=0.15)
+
+
+def test_reference_anchor_is_locked_and_heading_observation_is_weak():
+    ctx = EstimatorContext(start_pose=(0.0, 0.0, 0.0),
+                           known_anchors=(KnownAnchor("A", 5.0, 0.0, 0.3), KnownAnchor("B", 0.0, 5.0, 0.3)))
+    ekf = EKF(EKFConfig(reference_anchor="A", heading_sigma=0.5), ctx)
+    rng = np.random.default_rng(4)
+    for k in range(100):
+        ekf.process(OdometryEvent(0.1 * k, 0.02, 0.01))
+        for a, xy in (("A", (5.0, 0.0)), ("B", (0.0, 5.0))):
+            ekf.process(RangeEvent(0.1 * k + 0.05, a, float(np.hypot(*(ekf.x[:2] - xy))) + rng.normal(0, 0.1)))
+    i = ekf.anchor_index["A"]
+    assert np.allclose(ekf.x[i:i + 2], [5.0, 0.0]) and np.allclose(ekf.P[i:i + 2, :], 0.0)
+    assert ekf.stats.ranges_used > 150
+
+
+def test_estimate_reports_pose_cov_anchors_and_calibration():
+    ekf = _known_ekf(range_calibration="per_anchor")
+    ekf.process(RangeEvent(0.1, "A", 5.0))
+    est = ekf.estimate()
+    assert est.cov.shape == (3, 3) and est.anchors["A"].cov.shape == (2, 2)
+    assert "A" in est.calibration.per_anchor
+    assert _known_ekf().estimate() is None
+
+
+def test_process_and_estimate_from_two_threads():
+    ekf = _known_ekf()
+    stop = threading.Event()
+
+    def reader():
+        while not stop.is_set():
+            e = ekf.estimate()
+            assert e is None or np.all(np.isfinite(e.cov))
+
+    th = threading.Thread(target=reader)
+    th.start()
+    for k in range(300):
+        ekf.process(OdometryEvent(0.01 * k, 0.001, 0.0))
+        ekf.process(RangeEvent(0.01 * k + 0.005, "A", 5.0))
+    stop.set()
+    th.join()
+    assert np.all(np.isfinite(ekf.P))
+
+
+def test_survey_waits_on_a_straight_path_and_fits_once_the_path_turns():
+    rng = np.random.default_rng(7)
+    anchor = np.array([3.0, 4.0])
+    line = np.column_stack([np.linspace(0, 10, 60), np.zeros(60)])
+    r = np.linalg.norm(line - anchor, axis=1) + rng.normal(0, 0.05, 60)
+    fit = fit_anchor(line, r)
+    assert fit is not None and fit.runner_up_gap < 1.0  # mirror image (3, -4) fits as well
+    turn = np.column_stack([np.full(30, 10.0), np.linspace(0, 6, 30)])
+    pts = np.vstack([line, turn])
+    r = np.concatenate([r, np.linalg.norm(turn - anchor, axis=1) + rng.normal(0, 0.05, 30)])
+    r[::15] += 4.0  # a few multipath outliers
+    fit = fit_anchor(pts, r)
+    assert fit.runner_up_gap > 25.0
+    assert np.linalg.norm(fit.xy - anchor) < 0.1
+    assert np.sqrt(np.max(np.linalg.eigvalsh(fit.cov))) < 0.1
