@@ -21,15 +21,32 @@ def _matplotlib():
     return Figure, FigureCanvasAgg
 
 
+def _rms(e) -> float:
+    return float(np.sqrt(np.mean(np.square(e)))) if e is not None and len(e) else float("nan")
+
+
+def _far_behind(views: list[EstimatorView], ratio: float = 4.0) -> set[str]:
+    """Estimators whose error is many times the best one's (dead reckoning, a diverged
+    filter): drawn faint so they do not hide the paths worth comparing."""
+    errs = {v.name: _rms(v.error) for v in views}
+    finite = [e for e in errs.values() if np.isfinite(e) and e > 0]
+    if len(finite) < 2:
+        return set()
+    return {n for n, e in errs.items() if np.isfinite(e) and e > ratio * min(finite)}
+
+
 def _draw_map(ax, views: list[EstimatorView], meta) -> None:
     gt = meta.ground_truth
     if gt is not None and len(gt.trajectory):
         xy = truth_path(gt)
         ax.plot(xy[:, 0], xy[:, 1], color=TRUTH_COLOR, lw=2.2, alpha=0.35, label="ground truth", zorder=1)
+    faint = _far_behind(views)
     for v in views:
         xy = v.aligned(v.best)
         if len(xy):
-            ax.plot(xy[:, 0], xy[:, 1], color=v.color, lw=1.2, label=f"{v.name} ({v.label})", zorder=2)
+            ax.plot(xy[:, 0], xy[:, 1], color=v.color, lw=0.7 if v.name in faint else 1.2,
+                    alpha=0.45 if v.name in faint else 1.0, label=f"{v.name} ({v.label})",
+                    zorder=1.5 if v.name in faint else 2)
         for a in v.anchors:
             ax.plot(*a.xy, marker="o", ms=6, color=v.color, mec="white", mew=0.8, ls="none", zorder=4)
             ring = ellipse_points(a.xy, a.cov)
@@ -61,15 +78,23 @@ def _draw_errors(ax, views: list[EstimatorView], has_gt: bool) -> None:
         return
     for v in views:
         if v.error is not None and len(v.error):
-            ax.plot(v.error_t, v.error, color=v.color, lw=1.3, label=f"{v.name} {v.label}")
+            ax.plot(v.error_t, v.error, color=v.color, lw=1.3,
+                    label=f"{v.name} {v.label}: ATE {_rms(v.error):.2f} m")
         if v.online_error is not None and len(v.online_error) and not v.online_is_best:
             ax.plot(v.online_error_t, v.online_error, color=v.color, lw=0.8, ls=":", alpha=0.9,
-                    label=f"{v.name} online")
+                    label=f"{v.name} online: ATE {_rms(v.online_error):.2f} m")
     ax.set_xlabel("time since start (s)")
-    ax.set_ylabel("error (m)")
-    ax.set_ylim(bottom=0)
+    rms = [_rms(v.error) for v in views if v.error is not None and len(v.error)]
+    rms = [r for r in rms if np.isfinite(r) and r > 0]
+    if rms and max(rms) > 8 * min(rms):
+        # errors an order of magnitude apart: a log axis keeps the good estimators visible
+        ax.set_yscale("log")
+        ax.set_ylabel("error (m, log scale)")
+    else:
+        ax.set_ylabel("error (m)")
+        ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, ncol=2, framealpha=0.85)
+    ax.legend(loc="best", fontsize=8, ncol=2, framealpha=0.85)
 
 
 def _draw_residuals(ax, views: list[EstimatorView]) -> None:
@@ -84,13 +109,15 @@ def _draw_residuals(ax, views: list[EstimatorView]) -> None:
     # squash the histogram into one bin
     span = float(np.percentile(np.abs(np.concatenate([v.residuals for v in drawn])), 99))
     clip = min(RESIDUAL_CLIP_M, max(0.25, 1.2 * span))
-    bins = np.linspace(-clip, clip, 81)
+    n = max(len(v.residuals) for v in drawn)
+    bins = np.linspace(-clip, clip, int(np.clip(np.sqrt(n), 20, 60)) + 1)
     for v in drawn:
         r = v.residuals
         out = int(np.sum(np.abs(r) > clip))
         ax.hist(np.clip(r, -clip, clip), bins=bins, histtype="step", lw=1.4,
                 color=v.color, density=True,
-                label=f"{v.name}: mean {r.mean():+.2f}, std {r.std():.2f} m" + (f", {out} beyond ±{clip:.2g} m (piled at the edges)" if out else ""))
+                label=f"{v.name}: mean {r.mean():+.2f}, std {r.std():.2f} m"
+                + (f", {out} beyond ±{clip:.2g} m (piled at the edges)" if out else ""))
     ax.axvline(0.0, color=TRUTH_COLOR, lw=0.8, alpha=0.6)
     ax.set_xlabel("residual (m)")
     ax.set_ylabel("density")

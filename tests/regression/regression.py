@@ -1,0 +1,87 @@
+"""The regression suite's one definition: which sources, which metrics, how a threshold is
+computed from the measured value and its stated margin, and how thresholds.toml is read and
+written. Used by test_regression.py and by scripts/update_thresholds.py alike."""
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+THRESHOLDS = Path(__file__).with_name("thresholds.toml")
+
+# Real logs, then seeded sim scenarios (seed pinned in the spec so a change of the default
+# seed cannot move the figures silently).
+CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropouts?seed=0",
+         "sim:bias?seed=0", "sim:noodom?seed=0"]
+ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
+METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
+
+# Margins given to an entry when it is first measured; every entry then states its own.
+# Both estimators are deterministic on a seeded stream, so the margin only absorbs numeric
+# differences between platforms (BLAS, gtsam builds), not noise.
+DEFAULT_MARGIN = {"rel": 0.10, "abs_m": 0.02}
+
+
+def threshold(entry: dict) -> float:
+    """threshold = measured * (1 + rel) + abs_m."""
+    return entry["measured"] * (1.0 + entry["rel"]) + entry["abs_m"]
+
+
+def scored(metrics_entry: dict) -> dict[str, float]:
+    """The figures the suite checks for one estimator, from its metrics.json entry
+    (missing or NaN figures are left out)."""
+    m = dict(metrics_entry)
+    errs = m.get("anchor_error_m") or {}
+    m["anchor_max_m"] = max(errs.values()) if errs else None
+    return {k: float(m[k]) for k in METRICS if m.get(k) is not None and math.isfinite(m[k])}
+
+
+@functools.lru_cache(maxsize=None)
+def measure(spec: str, names: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """One pass of ``spec`` through every estimator in ``names`` (identical events), cached
+    so each source runs once per session however many tests read it."""
+    from rosam.config import load_config
+    from rosam.report import compare
+
+    res = compare(spec, list(names), load_config(None), out=None, progress=False)
+    return {name: scored(m) for name, m in res.metrics["estimators"].items()}
+
+
+def load(path: Path = THRESHOLDS) -> dict:
+    """{case: {estimator: {metric: {"measured", "rel", "abs_m"}}}}; empty when missing."""
+    import tomllib
+
+    if not path.exists():
+        return {}
+    return tomllib.loads(path.read_text()).get("cases", {})
+
+
+HEADER = """\
+# Regression thresholds: for every (source, estimator, metric) the value measured on the
+# reference run and the margin allowed above it:
+#
+#     threshold = measured * (1 + rel) + abs_m        (metres)
+#
+# tests/regression/test_regression.py fails when a figure exceeds its threshold, or when an
+# importable estimator has no entry. Regenerate the measured values with
+#     .venv/bin/python scripts/update_thresholds.py           (prints the diff only)
+#     .venv/bin/python scripts/update_thresholds.py --write   (rewrites this file)
+# A looser threshold is written only with --allow-looser: changing one is a reviewed change.
+"""
+
+
+def _key(s: str) -> str:
+    return s if s.replace("_", "").replace("-", "").isalnum() else '"' + s.replace('"', '\\"') + '"'
+
+
+def dumps(cases: dict) -> str:
+    lines = [HEADER]
+    for case in [c for c in CASES if c in cases] + sorted(set(cases) - set(CASES)):
+        for est in [e for e in ESTIMATORS if e in cases[case]] + sorted(set(cases[case]) - set(ESTIMATORS)):
+            lines.append(f"[cases.{_key(case)}.{_key(est)}]")
+            for metric in [m for m in METRICS if m in cases[case][est]]:
+                e = cases[case][est][metric]
+                lines.append(f"{metric} = {{ measured = {e['measured']:.4f}, rel = {e['rel']:g}, "
+                             f"abs_m = {e['abs_m']:g} }}  # threshold {threshold(e):.4f}")
+            lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,76 @@
+"""Regression: every ATE (online, final, refined) and anchor error of every estimator on the
+real logs and seeded sim scenarios stays at or under its threshold in thresholds.toml.
+
+Each source runs once per session, all estimators in one pass. An estimator that cannot be
+imported yet is skipped; once it imports, its thresholds must exist."""
+from __future__ import annotations
+
+import pytest
+
+import regression
+from rosam.report import available_estimators
+
+AVAILABLE, MISSING = available_estimators(regression.ESTIMATORS)
+THRESHOLDS = regression.load()
+
+
+def _case_param(case: str, est: str):
+    marks = [pytest.mark.slow] if case.startswith("plaza") else []
+    if est in MISSING:
+        marks.append(pytest.mark.skip(reason=f"estimator {est} {MISSING[est]}"))
+    return pytest.param(case, est, marks=marks, id=f"{case}-{est}")
+
+
+@pytest.mark.parametrize("case,est", [_case_param(c, e) for c in regression.CASES for e in regression.ESTIMATORS])
+def test_within_thresholds(case, est):
+    measured = regression.measure(case, tuple(AVAILABLE))[est]
+    expected = THRESHOLDS.get(case, {}).get(est)
+    assert expected, (f"no thresholds for {est} on {case} in {regression.THRESHOLDS.name}; measure them "
+                      f"with scripts/update_thresholds.py --write (and review the diff)")
+    failures = []
+    for metric in regression.METRICS:
+        entry, value = expected.get(metric), measured.get(metric)
+        if entry is None and value is None:
+            continue  # e.g. no refined trajectory for a filter, no anchors for dead reckoning
+        if entry is None:
+            failures.append(f"{metric} = {value:.4f} has no threshold")
+        elif value is None:
+            failures.append(f"{metric} not measured (was {entry['measured']:.4f})")
+        elif value > regression.threshold(entry):
+            failures.append(f"{metric} = {value:.4f} > threshold {regression.threshold(entry):.4f} "
+                            f"(measured {entry['measured']:.4f}, +{entry['rel']:.0%} +{entry['abs_m']} m)")
+    assert not failures, f"{est} on {case}: " + "; ".join(failures)
+
+
+def test_threshold_formula():
+    assert regression.threshold({"measured": 2.0, "rel": 0.1, "abs_m": 0.05}) == pytest.approx(2.25)
+
+
+def test_threshold_file_round_trips(tmp_path):
+    cases = {"sim:nlos?seed=0": {"ekf": {"ate_final_m": {"measured": 0.1234, "rel": 0.1, "abs_m": 0.02}}}}
+    p = tmp_path / "t.toml"
+    p.write_text(regression.dumps(cases))
+    assert regression.load(p) == cases
+
+
+def _update_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "update_thresholds.py"
+    spec = importlib.util.spec_from_file_location("update_thresholds", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_update_script_flags_a_looser_threshold():
+    diff = _update_script().diff
+    e = lambda v: {"measured": v, "rel": 0.1, "abs_m": 0.02}  # noqa: E731
+    old = {"plaza2": {"ekf": {"ate_final_m": e(0.5), "ate_online_m": e(0.5), "anchor_rmse_m": e(0.3)}}}
+    new = {"plaza2": {"ekf": {"ate_final_m": e(0.6), "ate_online_m": e(0.4), "anchor_max_m": e(0.2)}}}
+    lines, looser = diff(old, new)
+    text = "\n".join(lines)
+    assert looser == 1
+    assert "LOOSER" in text and "tighter" in text and "new" in text and "removed" in text
+    assert diff(old, old) == ([], 0)
