@@ -53,6 +53,17 @@ _DEFAULT_WINDOW_POSE_COV = np.diag([0.3 ** 2, 0.3 ** 2, 0.05 ** 2])
 _LOCKOUT = 8  # consecutive gate rejections of one anchor after which a range is let through
 
 
+def _valid(ev) -> bool:
+    if not math.isfinite(ev.t):
+        return False
+    if isinstance(ev, OdometryEvent):
+        return math.isfinite(ev.distance) and math.isfinite(ev.dheading)
+    if isinstance(ev, RangeEvent):
+        return math.isfinite(ev.range) and ev.range >= 0.0 and (
+            ev.sigma is None or (math.isfinite(ev.sigma) and ev.sigma > 0.0))
+    return False
+
+
 class Smoother:
     name = "rosam"
 
@@ -111,6 +122,9 @@ class Smoother:
     def process(self, event: Event) -> None:
         if self._t_last is not None and event.t < self._t_last:
             self.stats.events_dropped += 1
+            return
+        if not _valid(event):  # the runner's stream guard drops these; a direct caller may not
+            self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
             return
         try:
             if self._t0 is None:

@@ -1,0 +1,165 @@
+"""The rosam smoother end to end: never NaN, recovery from a solver failure, known anchors,
+the sim with NLOS outliers, and the Plaza2 targets of issue 4 (online <= 0.50 m, final
+<= 0.40 m, refined <= 0.30 m, from no anchor knowledge, ranges self-calibrated)."""
+import math
+
+import numpy as np
+import pytest
+
+from rosam.config import Config
+from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.source import EstimatorContext, KnownAnchor
+from rosam.metrics import run_metrics
+from rosam.runner import run_estimators
+from rosam.smoother.config import SmootherConfig
+from rosam.smoother.smoother import Smoother
+from rosam.sources import open_source
+
+ANCHORS = {"a": (0.0, 0.0), "b": (12.0, 0.0), "c": (12.0, 12.0), "d": (0.0, 12.0)}
+
+
+def circle_events(duration=80.0, seed=0, outliers=0.0, nan_every=0):
+    """A robot on a 5 m circle inside four anchors: 10 Hz odometry, 4 Hz ranges."""
+    rng = np.random.default_rng(seed)
+    v, w, dt = 0.8, 0.16, 0.1
+    x, y, th = 6.0, 1.0, 0.0
+    events, truth = [], []
+    t, n = 0.0, 0
+    ids = list(ANCHORS)
+    while t < duration:
+        t = round(t + dt, 6)
+        th_mid = th + 0.5 * w * dt
+        x, y, th = x + v * dt * math.cos(th_mid), y + v * dt * math.sin(th_mid), th + w * dt
+        truth.append((t, x, y, th))
+        events.append(OdometryEvent(t, v * dt * (1 + rng.normal(0, 0.01)), w * dt + rng.normal(0, 0.002)))
+        if n % 2 == 0:
+            for k in range(2):
+                a = ids[(n // 2 * 2 + k) % 4]
+                r = math.hypot(x - ANCHORS[a][0], y - ANCHORS[a][1]) + rng.normal(0, 0.05)
+                if rng.random() < outliers:
+                    r += rng.uniform(1.0, 5.0)
+                if nan_every and n % nan_every == 0:
+                    r = float("nan")
+                events.append(RangeEvent(t + 0.01 * (k + 1), a, r))
+        n += 1
+    return events, np.array(truth)
+
+
+def feed(sm, events):
+    for ev in events:
+        sm.process(ev)
+        e = sm.estimate()
+        if e is not None:
+            assert np.all(np.isfinite(e.pose)), "the smoother emitted a non-finite pose"
+            assert e.cov is None or np.all(np.isfinite(e.cov))
+    sm.finish()
+
+
+def position_rmse(traj, truth):
+    gx = np.interp(traj.t, truth[:, 0], truth[:, 1])
+    gy = np.interp(traj.t, truth[:, 0], truth[:, 2])
+    return float(np.sqrt(np.mean((traj.xy[:, 0] - gx) ** 2 + (traj.xy[:, 1] - gy) ** 2)))
+
+
+def test_unknown_anchors_are_found_and_the_path_follows_truth():
+    events, truth = circle_events()
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+    feed(sm, events)
+    assert sm.stats.extra["anchors_initialised"] == 4
+    # start pose is the truth and odometry fixes the heading, so no alignment is needed
+    assert position_rmse(sm.final_trajectory(), truth) < 0.3
+    for a, est in sm.estimate().anchors.items():
+        assert np.linalg.norm(est.xy - ANCHORS[a]) < 0.5
+        assert est.cov is not None and np.all(np.isfinite(est.cov))
+
+
+def test_bad_values_never_raise_nor_give_nan():
+    events, truth = circle_events(duration=40.0, nan_every=7)
+    events.insert(50, RangeEvent(events[49].t, "a", -3.0))
+    events.insert(60, OdometryEvent(events[59].t, float("inf"), 0.0))
+    events.insert(70, RangeEvent(events[69].t - 5.0, "b", 4.0))  # older than the last event
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+    feed(sm, events)
+    assert sm.stats.events_dropped >= 1
+    assert sm.stats.extra["invalid_events"] >= 3
+    e = sm.estimate()
+    assert e is not None and np.all(np.isfinite(e.pose))
+    tr = sm.final_trajectory()
+    assert position_rmse(tr, truth) < 0.5
+    assert len(tr) > 0 and np.all(np.isfinite(tr.poses))
+
+
+def test_recovers_from_a_forced_solver_failure(monkeypatch):
+    events, truth = circle_events()
+    calls = {"n": 0}
+    real = Smoother._solver_update
+
+    def flaky(self, graph, values, stamps):
+        calls["n"] += 1
+        if calls["n"] in (40, 41):  # fail twice in a row: also the first rebuild attempt
+            raise RuntimeError("Indeterminant linear system detected (forced by the test)")
+        return real(self, graph, values, stamps)
+
+    monkeypatch.setattr(Smoother, "_solver_update", flaky)
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+    feed(sm, events)
+    assert sm.stats.solver_recoveries == 1
+    assert sm.stats.extra["internal_errors"] == 0
+    tr = sm.final_trajectory()
+    assert tr.t[-1] == pytest.approx(truth[-1, 0], abs=0.2)  # the trajectory was not lost
+    assert position_rmse(tr, truth) < 0.3
+
+
+def test_known_anchors_are_used():
+    events, truth = circle_events(duration=40.0)
+    known = tuple(KnownAnchor(a, x, y, 0.05) for a, (x, y) in ANCHORS.items())
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:]), known_anchors=known))
+    feed(sm, events)
+    assert sm.stats.extra["startup_s"] < 1.0  # no waiting for multilateration
+    assert position_rmse(sm.final_trajectory(), truth) < 0.2
+
+
+def test_ranges_without_odometry_with_known_anchors():
+    events, truth = circle_events(duration=40.0)
+    ranges = [e for e in events if isinstance(e, RangeEvent)]
+    known = tuple(KnownAnchor(a, x, y, 0.05) for a, (x, y) in ANCHORS.items())
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:]), known_anchors=known))
+    feed(sm, ranges)
+    assert position_rmse(sm.final_trajectory(), truth) < 0.5
+
+
+def test_outliers_are_gated_and_refine_updates_the_map():
+    events, truth = circle_events(outliers=0.08, seed=3)
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+    feed(sm, events)
+    assert sm.stats.ranges_rejected > 0
+    before = {a: e.xy.copy() for a, e in sm.estimate().anchors.items()}
+    tr = sm.refine()
+    assert position_rmse(tr, truth) < 0.3
+    after = sm.estimate().anchors
+    assert any(np.linalg.norm(after[a].xy - before[a]) > 1e-6 for a in before)
+
+
+def _run(spec, config=None):
+    src = open_source(spec, Config())
+    sm = Smoother(config or SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    res = run_estimators(src, {"rosam": sm}, refine=True)
+    return run_metrics(res)["estimators"]["rosam"]
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_sim_nlos_unknown_anchors(seed):
+    m = _run(f"sim:nlos?seed={seed}")
+    assert m["ate_final_m"] < 0.1
+    assert max(m["anchor_error_m"].values()) < 0.3
+    assert m["ranges_rejected"] > 0
+
+
+@pytest.mark.slow
+def test_plaza2_targets_from_no_anchor_knowledge():
+    m = _run("plaza2")
+    assert m["ate_online_m"] <= 0.50
+    assert m["ate_final_m"] <= 0.40
+    assert m["ate_refined_m"] <= 0.30
+    assert 1.0 < m["calibration"]["scale"] < 1.15  # learnt from the data, never given
+    assert m["solver_recoveries"] == 0
