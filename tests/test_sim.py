@@ -204,3 +204,18 @@ def test_list_scenarios_has_a_line_for_each():
     scenarios = list_scenarios()
     assert {"default", "nlos", "dropouts", "bias", "noodom", "loop", "lawnmower", "random", "known", "long"} <= set(scenarios)
     assert all(desc and "\n" not in desc for desc in scenarios.values())
+
+
+@pytest.mark.parametrize("family", ["s", "zigzag", "loop", "lawnmower", "random"])
+def test_paths_are_drivable_and_closed(family):
+    """A differential-drive robot: forward only, continuous heading, turn rate within the
+    limit (plus the at most 25 % lap adjustment), back at the start after whole laps."""
+    src = open_sim(None, {"trajectory": family, "field_size": "20", "speed": "1", "max_turn_rate": "0.8",
+                          "duration_s": "600"}, Config())
+    traj = src.meta.ground_truth.trajectory
+    dt = np.diff(traj.t)
+    w = np.abs(np.diff(np.unwrap(traj.poses[:, 2]))) / dt
+    v = np.hypot(*np.diff(traj.xy, axis=0).T) / dt
+    assert w.max() <= 0.8 * 1.25 * 1.05 and v.max() <= 1.0 * 1.25 * 1.01 and v.min() > 0.0
+    assert src.meta.extra["laps"] == pytest.approx(round(src.meta.extra["laps"]))
+    assert np.hypot(*(traj.xy[-1] - traj.xy[0])) < 0.05

@@ -28,7 +28,8 @@ from rosam.core.trajectory import Trajectory, wrap_angle
 from .sim_config import LAYOUTS, SimConfig
 from .sim_paths import FAMILIES, LoopPath, build_path, control_polygon
 
-CHUNK_S = 60.0  # simulated seconds generated per numpy batch
+CHUNK_S = 60.0  # simulated seconds generated per numpy batch, at most
+CHUNK_EVENTS = 100_000  # ... and about this many events per batch (many anchors, high rates)
 
 # name -> (one-line description, overrides of SimConfig fields)
 SCENARIOS: dict[str, tuple[str, dict]] = {
@@ -224,10 +225,11 @@ class SimSource(Source):
         hold = 4.0 * cfg.time_jitter_s  # a later chunk can put a stamp this far back
         blocked_until = np.full(cfg.n_anchors, -np.inf)
         carry = _Batch.empty()
-        n_chunks = max(1, math.ceil(cfg.duration_s / CHUNK_S))
+        chunk = min(CHUNK_S, max(1.0, CHUNK_EVENTS / (cfg.range_rate * cfg.n_anchors + cfg.odom_rate)))
+        n_chunks = max(1, math.ceil(cfg.duration_s / chunk))
         for c in range(n_chunks):
-            t0, last = c * CHUNK_S, c == n_chunks - 1
-            t1 = cfg.duration_s if last else (c + 1) * CHUNK_S
+            t0, last = c * chunk, c == n_chunks - 1
+            t1 = cfg.duration_s if last else (c + 1) * chunk
             parts = [carry, self._ranges(t0, t1, last, rngs, blocked_until)]
             if cfg.odometry:
                 parts.append(self._odometry(t0, t1, last, rngs["odometry"]))
