@@ -233,6 +233,7 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         stop.set()
         for r in readers:
             r.join(timeout=1.0)
+        _drain(q, bank, decoder, log)
         if recorder is not None:
             recorder.close()
         tum_base = _tum_base(opts)
@@ -259,6 +260,25 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
             for b in held:
                 bank.feed(b)
         bank.feed(batch)
+
+
+def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float = 0.8) -> None:
+    """What arrived before the stop is still estimated (so the poses match a replay of the
+    recording), within a time budget that keeps the stop prompt."""
+    end, left = now() + budget_s, 0
+    while True:
+        try:
+            batch = q.get_nowait()
+        except queue.Empty:
+            break
+        if now() > end or bank.estimators is None and decoder.anchors_at_start is None:
+            left += 1
+            continue
+        if bank.estimators is None:
+            bank.start(decoder.anchors_at_start)
+        bank.feed(batch)
+    if left:
+        log(f"stopped with {left} received batch(es) not estimated (they are in the recording)")
 
 
 def _odom_reader(spec: str, baud: int, ingest, stop, live):

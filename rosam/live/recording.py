@@ -148,7 +148,8 @@ class RecordingSource(Source):
     def _scan_start_anchors(self) -> list[KnownAnchor]:
         dec = self._decoder(Problems())
         for _ev in self._events(dec, Problems()):
-            return dec.anchors_at_start or []
+            if dec.anchors_at_start is not None:  # fixed at the first range, as in the live run
+                return dec.anchors_at_start
         return list(self.file_anchors)
 
     def _events(self, dec: StreamDecoder, problems: Problems):
