@@ -99,6 +99,7 @@ class Smoother:
         self._buffer: dict[str, list[RangeRecord]] = {}
         self._anchor_index: dict[str, int] = {}
         self._anchor_xy: dict[str, np.ndarray] = {}
+        self._anchor_first: dict[str, np.ndarray] = {}
         self._anchor_cov: dict[str, np.ndarray] = {}
         self._anchor_since: dict[str, float] = {}
         self._anchor_prior: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -212,6 +213,27 @@ class Smoother:
         except SOLVER_ERRORS as e:
             self._internal_error(e)
         return self.final_trajectory()
+
+    def batch_from_dead_reckoning(self) -> Trajectory:
+        """For comparison (scripts/bench_smoother.py): the same factors solved in one batch
+        Levenberg-Marquardt from dead-reckoned keyframes and the anchors' initial
+        multilateration, as a batch solver without the smoother would start. Leaves the
+        smoother's own estimate untouched."""
+        saved = ([p.copy() for p in self._kf_pose], dict(self._anchor_xy), dict(self._calib))
+        try:
+            pose = self._start.copy()
+            self._kf_pose[0] = pose
+            for rec in self._betweens:
+                self._kf_pose[rec.j] = compose(self._kf_pose[rec.i], rec.rel)
+            self._anchor_xy.update(self._anchor_first)
+            self._calib = {ck: np.array([1.0, 0.0]) for ck in self._calib}
+            graph, values = self._full_graph()
+            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
+            self._adopt(result, range(len(self._kf_pose)))
+            return self.final_trajectory()
+        finally:
+            self._kf_pose, self._anchor_xy, self._calib = saved
+            self._publish_anchors()
 
     # ------------------------------------------------------------------ public extras
     def calibration(self) -> RangeCalibration:
@@ -369,6 +391,7 @@ class Smoother:
         j = len(self._anchor_index)
         self._anchor_index[a] = j
         self._anchor_xy[a] = np.asarray(xy, dtype=float).copy()
+        self._anchor_first[a] = self._anchor_xy[a].copy()
         self._anchor_cov[a] = np.asarray(cov, dtype=float).copy()
         self._anchor_since[a] = self._t_last if self._t_last is not None else (self._kf_t[-1] if self._kf_t else 0.0)
         if prior:

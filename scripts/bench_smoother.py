@@ -1,0 +1,133 @@
+#!/usr/bin/env python
+"""Benchmark of the rosam smoother (figures for the README; not a test).
+
+  bench_smoother.py plaza      Plaza1 (or --source): sliding window vs full iSAM2 (no
+                               marginalisation) vs one batch LM: ATE and time, update p50/p99
+  bench_smoother.py long       sim:long (10x Plaza1): p99 of the first vs last tenth of
+                               updates, resident memory over the run
+  bench_smoother.py nlos       20 seeds of sim:nlos: ATE spread and anchor errors
+  bench_smoother.py factor     cost of the calibrated range CustomFactor vs gtsam's native one
+
+Accuracy and speed are measured through the same runner and metrics as `rosam run`.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import resource
+import time
+
+import numpy as np
+
+from rosam.config import Config
+from rosam.core.source import EstimatorContext
+from rosam.metrics import ate, run_metrics
+from rosam.runner import run_estimators
+from rosam.smoother.smoother import Smoother
+from rosam.sources import open_source
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 1e6
+
+
+def run(spec: str, refine: bool, **overrides):
+    cfg = Config()
+    src = open_source(spec, cfg)
+    sm = Smoother(dataclasses.replace(cfg.rosam, **overrides), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    upd, rss = [], []
+    last = {"u": 0, "n": 0}
+
+    def on_event(ev, runs):
+        r = runs["rosam"]
+        u = sm.stats.extra["updates"]
+        if u != last["u"]:
+            upd.append(r.latencies_s[-1])
+            last["u"] = u
+        last["n"] += 1
+        if last["n"] % 5000 == 0:
+            rss.append(rss_mb())
+
+    res = run_estimators(src, {"rosam": sm}, refine=refine, on_event=on_event)
+    return src, sm, res, run_metrics(res)["estimators"]["rosam"], np.array(upd), rss
+
+
+def pct(x, q):
+    return float(np.percentile(np.asarray(x) * 1e3, q)) if len(x) else float("nan")
+
+
+def bench_plaza(args):
+    rows = []
+    for label, over in (("sliding window (lag %g s)" % Config().rosam.lag_s, {}), ("full iSAM2 (no marginalisation)", {"lag_s": 0.0})):
+        src, sm, res, m, upd, _ = run(args.source, refine=(label.startswith("sliding")))
+        rows.append((label, m["ate_online_m"], m["ate_final_m"], m["wall_s"], m["realtime_factor"], pct(upd, 50), pct(upd, 99)))
+        if label.startswith("sliding"):
+            rows.append(("  + refine (batch LM from the smoother)", None, m["ate_refined_m"], m["refine_s"], None, None, None))
+            t0 = time.perf_counter()
+            tr = sm.batch_from_dead_reckoning()
+            bt = time.perf_counter() - t0
+            rows.append(("one batch LM from dead reckoning", None, ate(tr, src.meta.ground_truth)[0], bt,
+                         res.duration_s / bt, None, None))
+    print(f"{args.source}: ATE (m) and time")
+    print(f"{'estimator':42s} {'online':>7s} {'final':>7s} {'wall s':>8s} {'x real':>7s} {'p50 ms':>7s} {'p99 ms':>7s}")
+    f = lambda v, w=7, d=3: f"{v:{w}.{d}f}" if v is not None and not (isinstance(v, float) and math.isnan(v)) else " " * (w - 1) + "-"
+    for r in rows:
+        print(f"{r[0]:42s} {f(r[1])} {f(r[2])} {f(r[3], 8, 2)} {f(r[4], 7, 0)} {f(r[5], 7, 2)} {f(r[6], 7, 2)}")
+
+
+def bench_long(args):
+    src, sm, res, m, upd, rss = run("sim:long", refine=False)
+    n = len(upd)
+    first, last = upd[: n // 10], upd[-(n // 10):]
+    print(f"sim:long: {res.duration_s:.0f} s of data, {n} updates, wall {m['wall_s']:.1f} s, {m['realtime_factor']:.0f}x real time")
+    print(f"update p99 first tenth {pct(first, 99):.2f} ms, last tenth {pct(last, 99):.2f} ms, ratio {pct(last, 99) / pct(first, 99):.2f}")
+    print(f"update p50 first tenth {pct(first, 50):.2f} ms, last tenth {pct(last, 50):.2f} ms")
+    if rss:
+        k = max(len(rss) // 10, 1)
+        print(f"RSS first tenth {np.mean(rss[:k]):.0f} MB, last tenth {np.mean(rss[-k:]):.0f} MB")
+    print(f"ATE online {m['ate_online_m']:.3f} m, final {m['ate_final_m']:.3f} m")
+
+
+def bench_nlos(args):
+    ates, worst_anchor = [], []
+    for seed in range(args.seeds):
+        _, _, _, m, _, _ = run(f"sim:nlos?seed={seed}", refine=False)
+        ates.append(m["ate_final_m"])
+        worst_anchor.append(max(m["anchor_error_m"].values()) if m["anchor_error_m"] else float("inf"))
+        print(f"seed {seed:2d}: ATE online {m['ate_online_m']:.3f} final {m['ate_final_m']:.3f} m, worst anchor {worst_anchor[-1]:.3f} m, rejected {m['ranges_rejected']}")
+    med = float(np.median(ates))
+    print(f"median final ATE {med:.3f} m, worst {max(ates):.3f} m ({max(ates) / med:.2f}x median), worst anchor {max(worst_anchor):.3f} m")
+
+
+def bench_factor(args):
+    import gtsam
+    from rosam.smoother import factors as F
+    n = gtsam.noiseModel.Isotropic.Sigma(1, 0.5)
+    v = gtsam.Values()
+    v.insert(1, gtsam.Pose2(0, 0, 0.3)); v.insert(2, np.array([5.0, 1.0])); v.insert(3, np.array([1.0, 0.0])); v.insert(4, 0.0)
+    custom = [F.calibrated_range_factor(1, 2, 3, (0.3, 0.1), 10.0, n) for _ in range(5000)]
+    native = [gtsam.RangeFactorWithTransformBias2D(1, 2, 4, 10.0, n, gtsam.Pose2(0.3, 0.1, 0)) for _ in range(5000)]
+    for name, fs in (("CustomFactor (scale + offset)", custom), ("RangeFactorWithTransformBias2D (offset only)", native)):
+        t0 = time.perf_counter()
+        for f in fs:
+            f.linearize(v)
+        t1 = time.perf_counter()
+        for f in fs:
+            f.error(v)
+        t2 = time.perf_counter()
+        print(f"{name:46s} linearize {1e6 * (t1 - t0) / len(fs):6.2f} us, error {1e6 * (t2 - t1) / len(fs):6.2f} us")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["plaza", "long", "nlos", "factor"])
+    ap.add_argument("--source", default="plaza1")
+    ap.add_argument("--seeds", type=int, default=20)
+    args = ap.parse_args()
+    {"plaza": bench_plaza, "long": bench_long, "nlos": bench_nlos, "factor": bench_factor}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()
