@@ -152,6 +152,7 @@ def test_e2e_poses_near_ground_truth(live_run):
         assert len(mine) > 300, r["err"] + r["sim_err"]
         assert all(np.isfinite([p["x"], p["y"], p["theta"]]).all() for p in mine)
         err = _median_error(mine, r["gt"])
+        print(f"{name}: median error {err:.3f} m")
         assert err <= 0.10, f"{name}: median error {err:.3f} m"
         assert (r["dir"] / f"run.{name}.tum").stat().st_size > 0
 
