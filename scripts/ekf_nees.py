@@ -1,0 +1,70 @@
+"""Consistency of the reference EKF: average pose NEES over 20 seeds of the default sim.
+
+NEES_k = e_k^T P_k^-1 e_k with e the (x, y, theta) error of the online pose against ground
+truth (no alignment: the filter's frame is the sim's start pose) and P its 3x3 covariance.
+Averaged over N runs it should lie in [chi2_{0.025}(3N), chi2_{0.975}(3N)] / N; above it the
+filter is over-confident. Ground truth is used here only, never by the filter.
+
+    .venv/bin/python scripts/ekf_nees.py [--seeds 20] [--after 20]
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from scipy.stats import chi2
+
+from ekf_baseline.ekf import EKF
+from rosam.config import load_config
+from rosam.core.source import EstimatorContext
+from rosam.core.trajectory import wrap_angle
+from rosam.metrics import align_rigid_2d
+from rosam.runner import run_estimators
+from rosam.sources import open_source
+
+
+def nees_run(seed: int, after: float, aligned: bool):
+    cfg = load_config()
+    src = open_source(f"sim?seed={seed}", cfg)
+    run = run_estimators(src, {"ekf": EKF(cfg.ekf, EstimatorContext.from_meta(src.meta))}).runs["ekf"]
+    traj = run.online.trajectory()
+    gt = src.meta.ground_truth.trajectory
+    keep = [i for i, t in enumerate(traj.t) if t >= after and run.online_cov[i] is not None]
+    poses = traj.poses[keep].copy()
+    P = np.array([run.online_cov[i] for i in keep])
+    ref = gt.poses_at(traj.t[keep])
+    if aligned:  # remove the gauge (a rigid offset of the whole map) before scoring
+        T = align_rigid_2d(poses[:, :2], ref[:, :2])
+        poses[:, :2] = T.apply(poses[:, :2])
+        poses[:, 2] += T.angle
+        R3 = np.eye(3)
+        R3[:2, :2] = T.R
+        P = R3 @ P @ R3.T
+    e = poses - ref
+    e[:, 2] = wrap_angle(e[:, 2])
+    full = np.einsum("ni,nij,nj->n", e, np.linalg.inv(P), e)
+    pos = np.einsum("ni,nij,nj->n", e[:, :2], np.linalg.inv(P[:, :2, :2]), e[:, :2])
+    return full, pos
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--after", type=float, default=20.0, help="skip the first seconds (anchor survey)")
+    ap.add_argument("--aligned", action="store_true",
+                    help="rigidly align each run onto ground truth first (gauge-free NEES)")
+    args = ap.parse_args()
+    runs = [nees_run(s, args.after, args.aligned) for s in range(args.seeds)]
+    n = min(len(r[0]) for r in runs)
+    N = args.seeds
+    for label, k, dof in (("pose (x, y, theta)", 0, 3), ("position (x, y)", 1, 2)):
+        avg = np.mean([r[k][:n] for r in runs], axis=0)  # average over runs at each time
+        lo, hi = chi2.ppf(0.025, dof * N) / N, chi2.ppf(0.975, dof * N) / N
+        inside = float(np.mean((avg >= lo) & (avg <= hi)))
+        print(f"{label}: mean NEES {avg.mean():.2f} (dof {dof}), median {np.median(avg):.2f}, "
+              f"95% band [{lo:.2f}, {hi:.2f}], {100 * inside:.0f}% of time steps inside; "
+              f"ratio to dof {avg.mean() / dof:.2f}")
+
+
+if __name__ == "__main__":
+    main()
