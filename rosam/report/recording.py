@@ -11,8 +11,10 @@ from rosam.core.errors import RosamError
 from rosam.report.geometry import TRUTH_COLOR, EstimatorView, ellipse_points, truth_path
 
 TIMELINE = "t"  # seconds since the first event
-GROWTH_STEPS = 200  # how many times a growing path is re-logged: keeps the file small
-PATH_POINTS = 600  # at most this many vertices per logged path
+GROWTH_STEPS = 400  # pieces a growing path is logged in
+SEGMENT_POINTS = 40  # at most this many vertices per piece
+PATH_POINTS = 3000  # at most this many vertices in a whole path
+SERIES_POINTS = 4000  # at most this many samples per time series
 
 
 def _rerun():
@@ -42,7 +44,9 @@ def blueprint(rrb, names: list[str], has_gt: bool):
         series.insert(0, rrb.TimeSeriesView(origin="/error", name="position error (m)"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="/map", name="map"),
+            # everything up to the cursor: the online paths grow as time is scrubbed
+            rrb.Spatial2DView(origin="/map", name="map", time_ranges=rrb.VisibleTimeRange(
+                TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())),
             rrb.Vertical(*series),
             column_shares=[3, 2],
         ),
@@ -65,19 +69,20 @@ def _log_truth(rec, rr, meta) -> None:
 
 
 def _log_growing_path(rec, rr, v: EstimatorView, t0: float) -> None:
-    """The online pose at each step: the path as the estimator knew it then, drawn in the
-    final alignment so it overlays the truth."""
-    if not len(v.online):
+    """The online path as the estimator knew it at each moment, drawn in the final alignment
+    so it overlays the truth. Each step logs only the piece driven since the last step; the
+    map view shows everything up to the time cursor, so the path grows and the file stays
+    linear in the run's length."""
+    if len(v.online) < 2:
         return
     xy = v.aligned(v.online)
     t = v.online.t - t0
     color = _rgb(v.color)
     steps = np.unique(np.linspace(0, len(xy) - 1, min(GROWTH_STEPS, len(xy))).round().astype(int))
-    for k in steps:
-        rec.set_time(TIMELINE, duration=float(t[k]))
-        rec.log(f"map/{v.name}/online", rr.LineStrips2D([_decimate(xy[: k + 1])], colors=[color], radii=[0.08],
-                                                       draw_order=2.0))
-        rec.log(f"map/{v.name}/pose", rr.Points2D([xy[k]], colors=[color], radii=[0.45], draw_order=4.0))
+    for a, b in zip(steps[:-1], steps[1:]):
+        rec.set_time(TIMELINE, duration=float(t[b]))
+        rec.log(f"map/{v.name}/online", rr.LineStrips2D([_decimate(xy[a: b + 1], SEGMENT_POINTS)], colors=[color],
+                                                       radii=[0.08], draw_order=2.0))
 
 
 def _log_final(rec, rr, v: EstimatorView, t_end: float) -> None:
@@ -101,8 +106,11 @@ def _log_series(rec, rr, path: str, t, values, color: str, name: str, points: bo
     style = (rr.SeriesPoints(colors=[_rgb(color)], names=name, marker_sizes=[1.5]) if points
              else rr.SeriesLines(colors=[_rgb(color)], names=name, widths=[1.5]))
     rec.log(path, style, static=True)
-    rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t, dtype=float))],
-                     columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
+    t, values = np.asarray(t, dtype=float), np.asarray(values, dtype=float)
+    if len(t) > SERIES_POINTS:
+        keep = np.unique(np.linspace(0, len(t) - 1, SERIES_POINTS).round().astype(int))
+        t, values = t[keep], values[keep]
+    rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=rr.Scalars.columns(scalars=values))
 
 
 def write_recording(path: Path, views: list[EstimatorView], meta, t0: float, t_end: float,
