@@ -283,6 +283,9 @@ class EKF:
                 return
             self._add_anchor(aid, self._guess(aid, z), np.eye(2) * self.cfg.anchor_unknown_cov)
         self._update_range(aid, z, ev.sigma)
+        if not self._has_odometry:
+            # Ranges alone: the trajectory is the pose after each range update.
+            self._track.append(ev.t, self.x[:3])
 
     def _prefilter(self, aid: str, t: float, z: float) -> float:
         """Median of the anchor's last ranges (seed failure 4); window 1 = off."""

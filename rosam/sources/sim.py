@@ -41,8 +41,10 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
                  {"dropout": 0.3, "burst_rate": 0.02, "burst_s": 3.0}),
     "bias": ("default with miscalibrated ranges: measured = 1.05 * true + 0.3 m",
              {"range_scale": 1.05, "range_offset": 0.3}),
-    "noodom": ("default without odometry: ranges only",
-               {"odometry": False}),
+    # Ranges alone with unknown anchors and no odometry leave nothing to anchor the first
+    # poses to; the deployed ranges-only case is a surveyed set of anchors, so that is this one.
+    "noodom": ("default without odometry: ranges only, anchors surveyed to 0.1 m",
+               {"odometry": False, "known_anchors": True, "known_sigma": 0.1}),
     "loop": ("two laps of a rounded square round 4 anchors on a 20 m square, 0.8 m/s, 240 s",
              {"trajectory": "loop", "field_size": 20.0, "margin": 3.0, "speed": 0.8, "duration_s": 240.0}),
     "lawnmower": ("two laps of lawnmower lanes over 4 anchors on a 20 m square, 1 m/s, 340 s",
