@@ -61,7 +61,7 @@ def pct(x, q):
 def bench_plaza(args):
     rows = []
     for label, over in (("sliding window (lag %g s)" % Config().rosam.lag_s, {}), ("full iSAM2 (no marginalisation)", {"lag_s": 0.0})):
-        src, sm, res, m, upd, _ = run(args.source, refine=(label.startswith("sliding")))
+        src, sm, res, m, upd, _ = run(args.source, refine=label.startswith("sliding"), **over)
         rows.append((label, m["ate_online_m"], m["ate_final_m"], m["wall_s"], m["realtime_factor"], pct(upd, 50), pct(upd, 99)))
         if label.startswith("sliding"):
             rows.append(("  + refine (batch LM from the smoother)", None, m["ate_refined_m"], m["refine_s"], None, None, None))
