@@ -28,7 +28,8 @@ class EstimatorRun:
     name: str
     estimator: Estimator
     online: TrajectoryRecorder = field(default_factory=TrajectoryRecorder)
-    online_cov: list = field(default_factory=list)
+    # 3x3 pose covariance per online pose, flattened (NaN where the estimator gave none).
+    _online_cov: array = field(default_factory=lambda: array("d"))
     latencies_s: array = field(default_factory=lambda: array("d"))
     wall_s: float = 0.0
     final: Trajectory | None = None
@@ -37,6 +38,10 @@ class EstimatorRun:
     refined_estimate: Estimate | None = None
     refine_s: float | None = None
     stream_hash: str = ""
+
+    def online_covariances(self) -> np.ndarray:
+        """(N, 3, 3), one per online pose; all-NaN matrices where no covariance was given."""
+        return np.frombuffer(self._online_cov, dtype=float).reshape(-1, 3, 3).copy()
 
 
 @dataclass
@@ -67,6 +72,9 @@ def _progress(total_hint, enabled: bool):
                 bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s of data [{elapsed}<{remaining}]")
 
 
+_NO_COV = [float("nan")] * 9
+
+
 def _record_online(run: EstimatorRun, t: float) -> None:
     est = run.estimator.estimate()
     if est is None:
@@ -75,7 +83,8 @@ def _record_online(run: EstimatorRun, t: float) -> None:
     if not np.all(np.isfinite(p)):
         return  # an estimator never emits NaN; if one tried, the pose is not recorded
     run.online.append(t, p)
-    run.online_cov.append(None if est.cov is None else np.asarray(est.cov, dtype=float))
+    cov = _NO_COV if est.cov is None else np.asarray(est.cov, dtype=float).reshape(-1)[:9]
+    run._online_cov.extend(cov)
 
 
 def run_estimators(

@@ -29,9 +29,10 @@ def nees_run(seed: int, after: float, aligned: bool):
     run = run_estimators(src, {"ekf": EKF(cfg.ekf, EstimatorContext.from_meta(src.meta))}).runs["ekf"]
     traj = run.online.trajectory()
     gt = src.meta.ground_truth.trajectory
-    keep = [i for i, t in enumerate(traj.t) if t >= after and run.online_cov[i] is not None]
+    covs = run.online_covariances()
+    keep = [i for i, t in enumerate(traj.t) if t >= after and np.isfinite(covs[i]).all()]
     poses = traj.poses[keep].copy()
-    P = np.array([run.online_cov[i] for i in keep])
+    P = covs[keep]
     ref = gt.poses_at(traj.t[keep])
     if aligned:  # remove the gauge (a rigid offset of the whole map) before scoring
         T = align_rigid_2d(poses[:, :2], ref[:, :2])
