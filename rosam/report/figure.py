@@ -57,8 +57,9 @@ def _draw_map(ax, views: list[EstimatorView], meta) -> None:
         ax.plot(x, y, marker="^", ms=10, color=TRUTH_COLOR, mfc="none", mew=1.6, ls="none", zorder=5)
         ax.annotate(aid, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=9, color=TRUTH_COLOR)
     # proxy artists so the legend explains the markers once, not once per estimator
-    ax.plot([], [], marker="^", ms=9, color=TRUTH_COLOR, mfc="none", ls="none",
-            label="true anchor" if gt is not None else "known anchor")
+    if true_anchors:
+        ax.plot([], [], marker="^", ms=9, color=TRUTH_COLOR, mfc="none", ls="none",
+                label="true anchor" if gt is not None else "known anchor")
     if any(v.anchors for v in views):
         ax.plot([], [], marker="o", color="grey", ls="-", lw=1.0, label="estimated anchor, 2σ")
     ax.set_aspect("equal", adjustable="datalim")
@@ -131,8 +132,11 @@ def write_report_png(path: Path, views: list[EstimatorView], meta, title: str, d
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1.0])
     _draw_map(fig.add_subplot(grid[:, 0]), views, meta)
-    _draw_errors(fig.add_subplot(grid[0, 1]), views, meta.ground_truth is not None)
-    _draw_residuals(fig.add_subplot(grid[1, 1]), views)
+    if meta.ground_truth is not None:
+        _draw_errors(fig.add_subplot(grid[0, 1]), views, True)
+        _draw_residuals(fig.add_subplot(grid[1, 1]), views)
+    else:  # no error to plot: the residuals, the one check left, get the whole column
+        _draw_residuals(fig.add_subplot(grid[:, 1]), views)
     fig.suptitle(title, fontsize=13)
     fig.savefig(path, dpi=dpi)
     return path
