@@ -85,6 +85,18 @@ class LineParser(Parser):
     def broken(self, line, why: str) -> None:
         self.problems.add(f"{self.name}: broken line", f"{self.name}: {why}: {str(line)[:80]!r}")
 
+    def range_value(self, line, text: str) -> float | None:
+        """The range in ``text`` (m), or None with the line counted as broken."""
+        try:
+            r = finite_float(text)
+        except ValueError:
+            self.broken(line, "range is not a number")
+            return None
+        if r < 0:
+            self.broken(line, "negative range")
+            return None
+        return r
+
 
 def finite_float(text: str) -> float:
     """float() that refuses NaN and infinities (ValueError), as device values never are."""

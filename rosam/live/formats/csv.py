@@ -27,13 +27,8 @@ class CsvParser(LineParser):
         if len(parts) != 2 or not _ID.match(parts[0]):
             self.unknown(line)
             return None
-        try:
-            r = finite_float(parts[1])
-        except ValueError:
-            self.broken(line, "range is not a number")
-            return None
-        if r < 0:
-            self.broken(line, "negative range")
+        r = self.range_value(line, parts[1])
+        if r is None:
             return None
         return [RangeEvent(t, parts[0], r)]
 

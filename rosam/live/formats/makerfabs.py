@@ -12,7 +12,7 @@ import re
 
 from rosam.core.events import RangeEvent
 
-from .base import LineParser, finite_float
+from .base import LineParser
 
 _RANGE = re.compile(r"^from:\s*([0-9A-Fa-f]{1,4})\s+Range:\s*(\S+)\s*m\b")
 
@@ -27,13 +27,8 @@ class MakerfabsParser(LineParser):
         if not m:
             self.broken(line, "malformed range line")
             return None
-        try:
-            r = finite_float(m.group(2))
-        except ValueError:
-            self.broken(line, "range is not a number")
-            return None
-        if r < 0:
-            self.broken(line, "negative range")
+        r = self.range_value(line, m.group(2))
+        if r is None:
             return None
         return [RangeEvent(t, m.group(1).upper(), r)]
 
