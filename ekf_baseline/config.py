@@ -63,7 +63,9 @@ class EKFConfig:
     anchor_guesses: dict[str, list[float]] = field(default_factory=dict)
     survey_min_ranges: int = 20
     survey_max_ranges: int = 400  # newest kept per anchor
-    survey_min_baseline: float = 1.0  # m the robot must have moved before a fit is tried
+    # m the robot must have moved before a fit is tried: 1 m let a fit over a short arc in
+    # (sim seed 3: anchor 1.8 m off with sigma 0.7, map wrecked); 2 m changes nothing on Plaza.
+    survey_min_baseline: float = 2.0
     survey_every: int = 5  # refit after this many new ranges to an anchor
     survey_max_sigma: float = 0.5  # m: largest fit std accepted (well conditioned)
     survey_ambiguity: float = 25.0  # cost gap (chi2 units) the runner-up minimum must lose by
