@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import resource
 import time
 
 import numpy as np
@@ -29,15 +28,21 @@ from rosam.sources import open_source
 
 
 def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * resource.getpagesize() / 1e6
+    """Resident set size (VmRSS) of this process, MB."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
 
 
-def run(spec: str, refine: bool, **overrides):
+def run(spec: str, refine: bool, keep_ranges: bool = True, **overrides):
+    """One run through the runner; returns the per-update latencies (s) and (t, RSS MB)
+    samples every 2000 events."""
     cfg = Config()
     src = open_source(spec, cfg)
     sm = Smoother(dataclasses.replace(cfg.rosam, **overrides), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
-    upd, rss = [], []
+    upd, upd_t, rss = [], [], []
     last = {"u": 0, "n": 0}
 
     def on_event(ev, runs):
@@ -45,13 +50,19 @@ def run(spec: str, refine: bool, **overrides):
         u = sm.stats.extra["updates"]
         if u != last["u"]:
             upd.append(r.latencies_s[-1])
+            upd_t.append(ev.t)
             last["u"] = u
         last["n"] += 1
-        if last["n"] % 5000 == 0:
-            rss.append(rss_mb())
+        if last["n"] % 2000 == 0:
+            # The outputs a run must keep grow with its length by design: the runner's online
+            # poses (t, pose, 3x3 cov) and latencies, the smoother's final-trajectory track and
+            # keyframes. Their bytes, so the rest (the smoother's state) can be seen apart.
+            out = (len(r.online) * 13 * 8 + len(r.latencies_s) * 8
+                   + len(sm._track_t) * 40 + len(sm._kf_t) * 56)
+            rss.append((ev.t, rss_mb(), out / 2 ** 20))
 
-    res = run_estimators(src, {"rosam": sm}, refine=refine, on_event=on_event)
-    return src, sm, res, run_metrics(res)["estimators"]["rosam"], np.array(upd), rss
+    res = run_estimators(src, {"rosam": sm}, refine=refine, on_event=on_event, keep_ranges=keep_ranges)
+    return src, sm, res, run_metrics(res)["estimators"]["rosam"], np.array(upd), np.array(rss).reshape(-1, 3)
 
 
 def pct(x, q):
@@ -78,15 +89,23 @@ def bench_plaza(args):
 
 
 def bench_long(args):
-    src, sm, res, m, upd, rss = run("sim:long", refine=False)
+    # As a live run would: no refine history, no copy of the ranges in the runner.
+    src, sm, res, m, upd, rss = run(args.long_source, refine=False, keep_ranges=False, keep_history=False)
     n = len(upd)
     first, last = upd[: n // 10], upd[-(n // 10):]
-    print(f"sim:long: {res.duration_s:.0f} s of data, {n} updates, wall {m['wall_s']:.1f} s, {m['realtime_factor']:.0f}x real time")
+    print(f"{args.long_source}: {res.duration_s:.0f} s of data, {n} updates, wall {m['wall_s']:.1f} s, {m['realtime_factor']:.0f}x real time")
     print(f"update p99 first tenth {pct(first, 99):.2f} ms, last tenth {pct(last, 99):.2f} ms, ratio {pct(last, 99) / pct(first, 99):.2f}")
     print(f"update p50 first tenth {pct(first, 50):.2f} ms, last tenth {pct(last, 50):.2f} ms")
-    if rss:
-        k = max(len(rss) // 10, 1)
-        print(f"RSS first tenth {np.mean(rss[:k]):.0f} MB, last tenth {np.mean(rss[-k:]):.0f} MB")
+    if len(rss):
+        # RSS (MB) in each tenth of the run's data time (mean of the samples in it)
+        t = rss[:, 0] - res.first_t
+        tenth = np.minimum((10 * t / max(res.duration_s, 1e-9)).astype(int), 9)
+        for label, col in (("RSS", rss[:, 1]), ("RSS net of the recorded outputs", rss[:, 1] - rss[:, 2])):
+            means = [float(np.mean(col[tenth == i])) if np.any(tenth == i) else float("nan") for i in range(10)]
+            print(f"{label} per tenth (MB): " + " ".join(f"{v:.1f}" for v in means))
+            print(f"  first tenth {means[0]:.1f} MB, second {means[1]:.1f} MB, last tenth {means[-1]:.1f} MB "
+                  f"(last/second {means[-1] / means[1]:.3f}, last/first {means[-1] / means[0]:.3f})")
+        print(f"recorded outputs at the end: {rss[-1, 2]:.1f} MB")
     print(f"ATE online {m['ate_online_m']:.3f} m, final {m['ate_final_m']:.3f} m")
 
 
@@ -125,6 +144,7 @@ def main():
     ap.add_argument("what", choices=["plaza", "long", "nlos", "factor"])
     ap.add_argument("--source", default="plaza1")
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--long-source", default="sim:long", help="source of the `long` benchmark")
     args = ap.parse_args()
     {"plaza": bench_plaza, "long": bench_long, "nlos": bench_nlos, "factor": bench_factor}[args.what](args)
 

@@ -163,3 +163,26 @@ def test_plaza2_targets_from_no_anchor_knowledge():
     assert m["ate_refined_m"] <= 0.30
     assert 1.0 < m["calibration"]["scale"] < 1.15  # learnt from the data, never given
     assert m["solver_recoveries"] == 0
+
+
+def test_without_history_nothing_grows_with_the_log_and_the_estimate_is_the_same():
+    events, truth = circle_events(duration=120.0)
+    ctx = dict(start_pose=tuple(truth[0, 1:]))
+    kept = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(**ctx))
+    live = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(**ctx, finite=False))
+    feed(kept, events)
+    feed(live, events)
+    assert len(kept._ranges) > 500 and len(kept._betweens) > 200
+    # an infinite source keeps only the window's records
+    assert live._ranges == [] and live._betweens == [] and live._refine_only == []
+    window_kf = live.cfg.lag_s / live.cfg.keyframe_s
+    assert len(live._win_betweens) <= window_kf + 2
+    assert all(r.k >= live._window_lo for r in live._win_ranges)
+    assert len(live._win_ranges) < 0.2 * len(kept._ranges)
+    assert sum(len(b) for b in live._buffer.values()) == 0
+    a, b = kept.final_trajectory(), live.final_trajectory()
+    np.testing.assert_allclose(a.poses, b.poses, atol=1e-9)
+    assert live.refine() is not None and live.stats.extra["refine"].startswith("skipped")
+    off = Smoother(SmootherConfig(range_sigma=0.1, keep_history=False), EstimatorContext(**ctx))
+    feed(off, events[:300])
+    assert off._ranges == []

@@ -45,5 +45,8 @@ class SmootherConfig:
     # The online estimate's covariance: the latest keyframe's marginal, recomputed every
     # cov_every updates and grown by the odometry since in between (keeps estimate() cheap).
     cov_every: int = 10
-    # Final refinement (batch Levenberg-Marquardt over the whole log).
+    # Final refinement (batch Levenberg-Marquardt over the whole log). keep_history: keep
+    # every factor's record for it (only ever for a finite source; a live one keeps none, and
+    # off, memory stays flat on any log).
+    keep_history: bool = True
     refine_max_iterations: int = 100

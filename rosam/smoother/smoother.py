@@ -27,6 +27,7 @@ offset (the partial odometry), its uncertainty folded into the range sigma.
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 
 import gtsam
@@ -44,6 +45,7 @@ from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
 from .motion import (Increment, MotionNoise, adjoint, between_many, compose, compose_many,
                      interpolate_relative, inverse, odometry_step)
+from .rows import Rows
 
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
 # C++ exceptions arrive as RuntimeError; a key without value as ValueError / IndexError.
@@ -80,9 +82,12 @@ class Smoother:
         self._noise = NoiseCache(cfg.robust_kernel, cfg.robust_k)
         F.robust(gtsam.noiseModel.Isotropic.Sigma(1, 1.0), cfg.robust_kernel, cfg.robust_k)  # bad name: fail now
         self._init = AnchorInitializer(min_ranges=cfg.init_min_ranges, robust_scale_m=cfg.range_sigma)
-        # keyframes
-        self._kf_t: list[float] = []
-        self._kf_pose: list[np.ndarray] = []
+        # Records for refine() only when it can run: a finite source and keep_history. A live
+        # (infinite) source keeps only what the window needs, so memory stays flat.
+        self._history = bool(cfg.keep_history and context.finite)
+        # keyframes (flat arrays: a long run grows by bytes per keyframe, not objects)
+        self._kf_t = array("d")
+        self._kf_pose = Rows(3)
         self._inc = Increment()
         self._t0: float | None = None
         self._t_last: float | None = None
@@ -90,12 +95,17 @@ class Smoother:
         self._range_only = False
         self._pending: list[RangeEvent] = []
         # (t, keyframe, relative pose) at every odometry event, for the final trajectory
-        self._track_t: list[float] = []
-        self._track_k: list[int] = []
-        self._track_rel: list[tuple[float, float, float]] = []
-        # the graph's contents as records (for recovery and refine)
+        self._track_t = array("d")
+        self._track_k = array("q")
+        self._track_rel = Rows(3)
+        # The graph's contents as records: the whole log for refine (when kept; always during
+        # start-up, whose batch needs them), the window's for recovery.
+        self._between_rel = Rows(3)  # keyframe i -> i+1 odometry, for the final trajectory
         self._betweens: list[BetweenRecord] = []
         self._ranges: list[RangeRecord] = []
+        self._win_betweens: deque[BetweenRecord] = deque()
+        self._win_ranges: deque[RangeRecord] = deque()
+        self._n_ranges = 0  # range factors added to the graph so far
         self._buffer: dict[str, list[RangeRecord]] = {}
         self._anchor_index: dict[str, int] = {}
         self._anchor_xy: dict[str, np.ndarray] = {}
@@ -116,7 +126,7 @@ class Smoother:
         self._anchors_out: dict[str, AnchorEstimate] = {}
         self._refined = False
         self._first_cov = np.diag([cfg.first_pose_sigma_xy ** 2] * 2 + [cfg.first_pose_sigma_theta ** 2])
-        self._good_ranges = 0  # ranges in the graph at the last successful update
+        self._good_ranges = 0  # self._n_ranges at the last successful update
         self._refine_only: list[RangeRecord] = []  # buffered ranges on keyframes already marginalised
 
     # ------------------------------------------------------------------ protocol
@@ -166,11 +176,11 @@ class Smoother:
     def final_trajectory(self) -> Trajectory:
         if not self._kf_pose:
             return Trajectory.empty()
-        P = np.array(self._kf_pose)
+        P = self._kf_pose.array().copy()
         if not self._track_t:
             return Trajectory(np.array(self._kf_t), P)
-        k = np.array(self._track_k)
-        rel = np.array(self._track_rel)
+        k = np.frombuffer(self._track_k, dtype=np.int64)
+        rel = self._track_rel.array()
         fwd = compose_many(P[k], rel)
         # Blend with the pose reached backwards from the next keyframe, so the path is
         # continuous where a keyframe's correction would otherwise jump.
@@ -178,24 +188,29 @@ class Smoother:
         out = fwd.copy()
         if np.any(has_next):
             kn = k[has_next]
-            B = np.array([b.rel for b in self._betweens]) if self._betweens else np.zeros((0, 3))
-            step = B[kn] if len(B) else np.zeros((len(kn), 3))
+            step = self._between_rel.array()[kn]
             back = compose_many(P[kn + 1], between_many(step, rel[has_next]))
-            t0 = np.array(self._kf_t)[kn]
-            t1 = np.array(self._kf_t)[kn + 1]
-            w = np.clip((np.array(self._track_t)[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
+            kf_t = np.frombuffer(self._kf_t, dtype=float)
+            t0 = kf_t[kn]
+            t1 = kf_t[kn + 1]
+            w = np.clip((np.frombuffer(self._track_t, dtype=float)[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
             f = fwd[has_next]
             dth = (back[:, 2] - f[:, 2] + np.pi) % (2 * np.pi) - np.pi
             out[has_next, :2] = (1 - w)[:, None] * f[:, :2] + w[:, None] * back[:, :2]
             out[has_next, 2] = (f[:, 2] + w * dth + np.pi) % (2 * np.pi) - np.pi
-        t = np.concatenate([[self._kf_t[0]], self._track_t])
+        t = np.concatenate([[self._kf_t[0]], np.frombuffer(self._track_t, dtype=float)])
         poses = np.vstack([P[:1], out])
         ok = np.all(np.isfinite(poses), axis=1)
         return Trajectory(t[ok], poses[ok])
 
     def refine(self) -> Trajectory:
         """One batch Levenberg-Marquardt over every factor of the log, from the smoother's
-        estimate. Updates keyframes, anchors and calibration (kept only if finite)."""
+        estimate. Updates keyframes, anchors and calibration (kept only if finite). Without
+        history (keep_history off, or an infinite source) there is nothing to solve: the
+        smoother's final trajectory is returned as is."""
+        if not self._history:
+            self.stats.extra["refine"] = "skipped: no history kept"
+            return self.final_trajectory()
         try:
             graph, values = self._full_graph()
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
@@ -219,7 +234,9 @@ class Smoother:
         Levenberg-Marquardt from dead-reckoned keyframes and the anchors' initial
         multilateration, as a batch solver without the smoother would start. Leaves the
         smoother's own estimate untouched."""
-        saved = ([p.copy() for p in self._kf_pose], dict(self._anchor_xy), dict(self._calib))
+        if not self._history:
+            return self.final_trajectory()
+        saved = (self._kf_pose.copy(), dict(self._anchor_xy), dict(self._calib))
         try:
             pose = self._start.copy()
             self._kf_pose[0] = pose
@@ -261,7 +278,7 @@ class Smoother:
         self._t_odo = ev.t
         self._track_t.append(ev.t)
         self._track_k.append(len(self._kf_pose) - 1)
-        self._track_rel.append(tuple(self._inc.pose))
+        self._track_rel.append(self._inc.pose)
         if ev.t - self._kf_t[-1] >= self.cfg.keyframe_s or self._inc.distance >= self.cfg.keyframe_m:
             self._new_keyframe(ev.t)
 
@@ -317,7 +334,11 @@ class Smoother:
         self._kf_t.append(t)
         self._kf_pose.append(compose(self._kf_pose[-1], rel))
         rec = BetweenRecord(i - 1, i, rel, cov)
-        self._betweens.append(rec)
+        self._between_rel.append(rel)
+        if self._history or self._phase == "startup":
+            self._betweens.append(rec)
+        if self._phase != "startup":
+            self._win_betweens.append(rec)
         # Predicted covariance of the new keyframe; a real marginal replaces it every
         # cov_every updates (estimate() stays cheap).
         base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
@@ -344,7 +365,11 @@ class Smoother:
         if ev.anchor not in self._anchor_index:
             xy = compose(self._kf_pose[k], rel)[:2]
             self._init.add(ev.anchor, xy, ev.range, ev.t)
-            self._buffer.setdefault(ev.anchor, []).append(rec)
+            buf = self._buffer.setdefault(ev.anchor, [])
+            buf.append(rec)
+            if not self._history and self._phase != "startup" and buf[0].k < self._window_lo:
+                # Ranges on marginalised keyframes could only serve refine: not kept.
+                self._buffer[ev.anchor] = [r for r in buf if r.k >= self._window_lo]
             return
         if self._phase == "startup":
             self._ranges.append(rec)
@@ -378,7 +403,10 @@ class Smoother:
         return False
 
     def _add_range(self, rec: RangeRecord) -> None:
-        self._ranges.append(rec)
+        if self._history:
+            self._ranges.append(rec)
+        self._win_ranges.append(rec)
+        self._n_ranges += 1
         self.stats.ranges_used += 1
         self._new["graph"].add(range_factor(rec, self._anchor_index[rec.anchor],
                                             self._calib_key(rec.anchor), self._noise))
@@ -421,7 +449,7 @@ class Smoother:
         for rec in self._buffer.pop(a, []):
             if rec.k >= self._window_lo:
                 self._add_range(rec)
-            else:
+            elif self._history:
                 self._refine_only.append(rec)
 
     def _try_anchors(self) -> None:
@@ -470,6 +498,12 @@ class Smoother:
             self._internal_error(e)
         self._phase = "incremental"
         self.stats.extra["startup_s"] = float(waited)
+        # From now on the window's records serve recovery; the log's only refine.
+        self._win_betweens = deque(self._betweens)
+        self._win_ranges = deque(self._ranges)
+        self._n_ranges = len(self._ranges)
+        if not self._history:
+            self._betweens, self._ranges = [], []
         t_now = self._kf_t[-1]
         stamps = {X(i): self._kf_t[i] for i in range(len(self._kf_pose))}
         values = self._current_values(range(len(self._kf_pose)))
@@ -480,7 +514,7 @@ class Smoother:
         try:
             self._solver_update(graph, values, stamps)
             self._read_estimate()
-            self._good_ranges = len(self._ranges)
+            self._good_ranges = self._n_ranges
         except SOLVER_ERRORS as e:
             self._internal_error(e)
             self._recover()
@@ -570,7 +604,7 @@ class Smoother:
         try:
             self._solver_update(batch["graph"], batch["values"], stamps)
             self._read_estimate()
-            self._good_ranges = len(self._ranges)
+            self._good_ranges = self._n_ranges
         except SOLVER_ERRORS as e:
             self._internal_error(e, counted=False)
             self._recover()
@@ -583,6 +617,12 @@ class Smoother:
         n = len(self._kf_pose)
         while self._window_lo < n - 1 and not est.exists(X(self._window_lo)):
             self._window_lo += 1
+        # Records on marginalised keyframes leave the window's lists.
+        wb, wr, lo = self._win_betweens, self._win_ranges, self._window_lo
+        while wb and wb[0].i < lo:
+            wb.popleft()
+        while wr and wr[0].k < lo:
+            wr.popleft()
         if not self._adopt(est, range(self._window_lo, n)):
             raise RuntimeError("the smoother's estimate is not finite")
 
@@ -628,10 +668,12 @@ class Smoother:
             for ck in self._calib:
                 g.add(F.calib_prior(ck, self._calib[ck], self._calib_cov.get(ck, self._calib_prior_cov())))
             if attempt < 2:
-                for rec in self._betweens:
+                for rec in self._win_betweens:
                     if rec.i >= lo_try:
                         g.add(between(rec))
-                ranges = self._ranges if attempt == 0 else self._ranges[:self._good_ranges]
+                ranges = list(self._win_ranges)
+                if attempt == 1:  # without the ranges added since the last good update
+                    ranges = ranges[:max(len(ranges) - (self._n_ranges - self._good_ranges), 0)]
                 for rec in ranges:
                     if rec.k >= lo_try:
                         g.add(range_factor(rec, self._anchor_index[rec.anchor], self._calib_key(rec.anchor), self._noise))
@@ -644,7 +686,7 @@ class Smoother:
                 self._solver_update(g, values, stamps)
                 self._window_lo = lo_try
                 self._read_estimate()
-                self._good_ranges = len(self._ranges)
+                self._good_ranges = self._n_ranges
                 return
             except SOLVER_ERRORS as e:
                 self._internal_error(e, counted=False)
