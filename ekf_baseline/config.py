@@ -11,10 +11,23 @@ from dataclasses import dataclass, field
 
 @dataclass
 class EKFConfig:
-    # --- motion model (seed table: q_xy 0.01-0.05, q_theta 0.01-0.1) -------------------
-    # Q is defined per prediction step at predict_rate_hz (the seed predicts at a fixed 20
-    # or 50 Hz); a step of another length dt adds Q * dt * predict_rate_hz, so the filter's
-    # uncertainty grows the same whatever the odometry rate of the source.
+    # --- motion model --------------------------------------------------------------
+    # Odometry noise, as a real filter models it: variances per unit of motion, so the
+    # uncertainty grows with the distance driven and the angle turned, whatever the odometry
+    # rate. Each increment (d, dh) adds G diag(var_d, var_h) G^T (G = d pose / d (d, dh))
+    # plus a lateral (slip) variance, with
+    #   var_d = odom_sigma_d^2 |d|,  var_h = odom_sigma_h_per_m^2 |d| + odom_sigma_h_per_rad^2 |dh|.
+    # `rosam calibrate odometry` fits these from a recording with a reference path (the sim:
+    # 0.015, 0.003, 0.014, 0.011 with q_xy 0.0007, q_theta 0.0014).
+    # Default 0 (off): measured on Plaza no setting of them beat the time-based Q below
+    # (Plaza2 0.77-1.04 m vs 0.62 m): there the noise is not the wheels' alone.
+    odom_sigma_d: float = 0.0  # m per sqrt(m) driven (along track)
+    odom_sigma_lateral: float = 0.0  # m per sqrt(m) driven (side slip)
+    odom_sigma_h_per_m: float = 0.0  # rad per sqrt(m) driven
+    odom_sigma_h_per_rad: float = 0.0  # rad per sqrt(rad) turned
+    # Time-based Q (the seed's: q_xy 0.01-0.05, q_theta 0.01-0.1, per prediction step at
+    # predict_rate_hz; a step of another length dt adds q^2 * dt * predict_rate_hz): noise
+    # that does not come from the wheels (standing still, unmodelled slip, timing).
     q_xy: float = 0.02  # m per step
     q_theta: float = 0.002  # rad per step
     q_other: float = 1e-6  # variance per step on every other dimension (keeps P definite)

@@ -191,8 +191,9 @@ class EKF:
         return cal
 
     # ------------------------------------------------------------------ prediction
-    def _propagate(self, F: np.ndarray, dt: float, random_walk_vw: bool) -> None:
-        """P <- F P F^T + Q for F = blockdiag(F_robot, I), in O(n^2)."""
+    def _propagate(self, F: np.ndarray, dt: float, random_walk_vw: bool, motion=None) -> None:
+        """P <- F P F^T + Q for F = blockdiag(F_robot, I), in O(n^2). ``motion`` = (d, dh,
+        heading at mid-interval) adds the odometry noise of that increment."""
         self.P[:ROBOT, :] = F @ self.P[:ROBOT, :]
         self.P[:, :ROBOT] = self.P[:, :ROBOT] @ F.T
         cfg = self.cfg
@@ -206,14 +207,32 @@ class EKF:
             q[i] = q[i + 1] = cfg.q_calibration * k
         q[self._locked] = 0.0
         self.P[np.diag_indices_from(self.P)] += q
+        if motion is not None:
+            self.P[:3, :3] += self._odometry_noise(*motion)
+
+    def _odometry_noise(self, d: float, dh: float, mid: float) -> np.ndarray:
+        """Q of one odometry increment from the per-distance / per-turn noise model."""
+        cfg = self.cfg
+        c, s = math.cos(mid), math.sin(mid)
+        ad, ah = abs(d), abs(dh)
+        var_d = cfg.odom_sigma_d ** 2 * ad
+        var_h = cfg.odom_sigma_h_per_m ** 2 * ad + cfg.odom_sigma_h_per_rad ** 2 * ah
+        G = np.array([[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]])
+        Q = (G * np.array([var_d, var_h])) @ G.T
+        n = np.array([-s, c])
+        Q[:2, :2] += cfg.odom_sigma_lateral ** 2 * ad * np.outer(n, n)
+        return Q
 
     def _predict_cv(self, t: float) -> None:
         dt = t - self._t_pose
         if dt <= 0.0:
             return
+        # Between odometry events the pose is extrapolated with the odometry's last v, w: that
+        # motion carries the odometry noise model too.
+        motion = (self.x[3] * dt, self.x[4] * dt, self.x[2] + 0.5 * self.x[4] * dt) if self._has_odometry else None
         self.x[:ROBOT], F = constant_velocity_motion(self.x[:ROBOT], dt)
         self.x[2] = _wrap(self.x[2])
-        self._propagate(F, dt, random_walk_vw=not self._has_odometry)
+        self._propagate(F, dt, random_walk_vw=not self._has_odometry, motion=motion)
         self._t_pose = t
 
     def _on_odometry(self, ev: OdometryEvent) -> None:
@@ -223,9 +242,11 @@ class EKF:
         done = (self._t_pose - self._t_odom) / interval if interval > 0.0 else 0.0
         rest = 1.0 - min(max(done, 0.0), 1.0)
         dt = max(ev.t - self._t_pose, 0.0)
-        self.x[:ROBOT], F = odometry_motion(self.x[:ROBOT], ev.distance * rest, ev.dheading * rest)
+        d, dh = ev.distance * rest, ev.dheading * rest
+        motion = (d, dh, self.x[2] + 0.5 * dh)
+        self.x[:ROBOT], F = odometry_motion(self.x[:ROBOT], d, dh)
         self.x[2] = _wrap(self.x[2])
-        self._propagate(F, dt, random_walk_vw=False)
+        self._propagate(F, dt, random_walk_vw=False, motion=motion)
         # v and w are now the odometry's, not estimated: drop their correlations.
         span = interval if interval > 0.0 else dt
         self.x[3] = ev.distance / span if span > 0.0 else 0.0

@@ -192,3 +192,22 @@ def test_survey_waits_on_a_straight_path_and_fits_once_the_path_turns():
     assert fit.runner_up_gap > 25.0
     assert np.linalg.norm(fit.xy - anchor) < 0.1
     assert np.sqrt(np.max(np.linalg.eigvalsh(fit.cov))) < 0.1
+
+
+def test_odometry_noise_grows_with_distance_not_with_the_odometry_rate():
+    # Per-distance/turn model only: the same straight 2 m drive at 5 Hz and at 50 Hz must end
+    # with the same covariance; along-track variance = sigma_d^2 * 2 m.
+    cfg = EKFConfig(odom_sigma_d=0.02, odom_sigma_lateral=0.0, odom_sigma_h_per_m=0.01,
+                    odom_sigma_h_per_rad=0.0, q_xy=0.0, q_theta=0.0, q_other=0.0,
+                    start_sigma_xy=0.0, start_sigma_theta=0.0, range_calibration="off")
+    covs = []
+    for rate in (5.0, 50.0):
+        ekf = EKF(cfg, EstimatorContext(start_pose=(0.0, 0.0, 0.0)))
+        n = int(2.0 * rate)
+        for k in range(n + 1):
+            ekf.process(OdometryEvent(k / rate, 0.0 if k == 0 else 2.0 / n, 0.0))
+        covs.append(ekf.P[:3, :3])
+    assert np.allclose(covs[0][0, 0], 0.02 ** 2 * 2.0, rtol=1e-6)
+    assert np.allclose(covs[0][2, 2], 0.01 ** 2 * 2.0, rtol=1e-6)
+    # heading noise feeds the lateral (y) variance; finer steps integrate it more exactly
+    assert np.allclose(covs[0], covs[1], rtol=0.05, atol=1e-9)
