@@ -38,6 +38,14 @@ class EKFConfig:
     q_w: float = 0.05  # rad/s per step
     start_sigma_xy: float = 0.01  # initial robot position sigma (m): the start pose is the frame
     start_sigma_theta: float = 0.01  # rad
+    # No start pose given (live) but >= 3 known anchors: hold the filter until the ranges fix
+    # the position (rosam.core.trilateration.StartFinder over start_window_s), then until the
+    # fixes have moved start_heading_baseline m, whose direction against the odometry's own
+    # gives the heading; the held events are then replayed from the first fix. If the robot
+    # does not move within start_hold_max_s it starts at the fix with an unknown heading.
+    start_window_s: float = 0.5
+    start_heading_baseline: float = 1.5  # m
+    start_hold_max_s: float = 30.0
     start_sigma_v: float = 1.0  # m/s, only matters without odometry
     start_sigma_w: float = 0.5  # rad/s
 

@@ -21,6 +21,7 @@ import numpy as np
 from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats, RangeCalibration
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.source import EstimatorContext
+from rosam.core.trilateration import StartFinder
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
 
 from .config import EKFConfig
@@ -74,6 +75,17 @@ class EKF:
         self._range_sigma = cfg.range_sigma
         self._updates = 0
         self._track = TrajectoryRecorder()
+        # Start from ranges (live use: no start pose, known anchors): see _hold().
+        self._finder: StartFinder | None = None
+        self._first_fix = None  # (t, StartFix)
+        self._held: list[Event] = []
+        self._dr = np.zeros(ROBOT)  # dead reckoning since the first fix, heading 0 there
+        self._dr_t: float | None = None
+        self._dr_moved = False
+        known_xy = {str(a.id): (a.x, a.y) for a in context.known_anchors}
+        known_xy.update({str(k): (v[0], v[1]) for k, v in cfg.anchors.items() if len(v) >= 2})
+        if context.start_pose is None and len(known_xy) >= 3:
+            self._finder = StartFinder(known_xy, window_s=cfg.start_window_s, range_sigma=cfg.range_sigma)
         if self.cal_mode == "global":
             self._add_calibration(GLOBAL)
         for a in context.known_anchors:
@@ -144,29 +156,90 @@ class EKF:
             if self._t is not None and t < self._t:
                 self.stats.events_dropped += 1  # older than the last update (seed failure 5)
                 return
-            if self._t_pose is None:
-                self._t_pose = t
-            backup = (self.x.copy(), self.P.copy())
-            try:
-                if isinstance(event, OdometryEvent):
-                    self._on_odometry(event)
-                elif isinstance(event, RangeEvent):
-                    self._on_range(event)
-                else:
-                    self.stats.events_dropped += 1
-                    return
-            except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
-                self.x, self.P = backup
-                self.stats.solver_recoveries += 1
-            if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
-                self.x, self.P = backup  # never emit NaN: forget the event instead
-                self.stats.solver_recoveries += 1
+            if self._finder is not None:
+                self._hold(event)
+                self._t = t
+                return
+            self._dispatch(event)
             self._t = t
+
+    def _dispatch(self, event: Event) -> None:
+        t = event.t
+        if self._t_pose is None:
+            self._t_pose = t
+        backup = (self.x.copy(), self.P.copy())
+        try:
+            if isinstance(event, OdometryEvent):
+                self._on_odometry(event)
+            elif isinstance(event, RangeEvent):
+                self._on_range(event)
+            else:
+                self.stats.events_dropped += 1
+                return
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
+            self.x, self.P = backup
+            self.stats.solver_recoveries += 1
+        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
+            self.x, self.P = backup  # never emit NaN: forget the event instead
+            self.stats.solver_recoveries += 1
+
+    def _hold(self, event: Event) -> None:
+        """Before the start is known: fix the position from ranges to known anchors, then the
+        heading from the direction the fixes move in against the odometry's own direction of
+        travel (ranges carry no heading; a filter started 90 degrees off in heading does not
+        come back by linearised updates). Then start at the first fix and replay from there."""
+        if isinstance(event, OdometryEvent) and self._first_fix is not None:
+            if not (math.isfinite(event.distance) and math.isfinite(event.dheading)):
+                return
+            self._held.append(event)
+            self._dr, _ = odometry_motion(self._dr, event.distance, event.dheading)
+            self._dr_moved = True
+            return
+        if not isinstance(event, RangeEvent):
+            return
+        fix = self._finder.add(event)
+        if self._first_fix is None:
+            if fix is not None:
+                self._first_fix = (event.t, fix)
+            return
+        self._held.append(event)
+        t0, fix0 = self._first_fix
+        heading = None
+        if fix is not None:
+            disp = fix.xy - fix0.xy
+            if math.hypot(*disp) >= self.cfg.start_heading_baseline:
+                local = math.atan2(self._dr[1], self._dr[0]) if self._dr_moved else 0.0
+                heading = math.atan2(disp[1], disp[0]) - local
+                # the direction of a chord of length L from two fixes of sigma s: ~ sqrt(2) s / L
+                s = math.sqrt(max(np.trace(fix.cov) + np.trace(fix0.cov), 0.0) / 2.0)
+                sigma_h = max(2.0 * s / math.hypot(*disp), 0.05)
+        if heading is None and event.t - t0 <= self.cfg.start_hold_max_s:
+            return
+        if heading is None:  # never moved: position known, heading not
+            heading, sigma_h = 0.0, math.pi
+        self._start(t0, fix0, _wrap(heading), sigma_h)
+
+    def _start(self, t0: float, fix, heading: float, sigma_h: float) -> None:
+        self.x[0:2] = fix.xy
+        self.x[2] = heading
+        self.P[0:2, :] = 0.0
+        self.P[:, 0:2] = 0.0
+        self.P[2, :] = 0.0
+        self.P[:, 2] = 0.0
+        self.P[0:2, 0:2] = fix.cov
+        self.P[2, 2] = sigma_h ** 2
+        self._heading_odom = heading
+        self._t_pose = t0
+        self.stats.extra["start_from_ranges"] = dict(t=t0, xy=[float(v) for v in fix.xy], heading=heading,
+                                                     sigma_heading=sigma_h, anchors=fix.n_anchors)
+        held, self._held, self._finder = self._held, [], None
+        for ev in held:
+            self._dispatch(ev)
 
     def estimate(self) -> Estimate | None:
         with self._lock:
-            if self._t is None:
-                return None
+            if self._t is None or self._finder is not None:
+                return None  # no start yet (holding for a fix from ranges)
             anchors = {a: AnchorEstimate(self.x[i:i + 2].copy(), self.P[i:i + 2, i:i + 2].copy())
                        for a, i in self.anchor_index.items()}
             return Estimate(t=self._t, pose=self.x[:3].copy(), cov=self.P[:3, :3].copy(),
