@@ -42,8 +42,19 @@ def run(spec: str, refine: bool, keep_ranges: bool = True, **overrides):
     cfg = Config()
     src = open_source(spec, cfg)
     sm = Smoother(dataclasses.replace(cfg.rosam, **overrides), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
-    upd, upd_t, rss = [], [], []
+    upd, upd_t, rss, upd_cpu = [], [], [], []
     last = {"u": 0, "n": 0}
+    # This thread's CPU time per update as well: on a shared machine the wall-clock p99 is
+    # mostly other processes' preemption, the CPU time is the smoother's own cost.
+    process = sm.process
+
+    def timed(ev):
+        c0 = time.thread_time()
+        process(ev)
+        if sm.stats.extra["updates"] != last["u"]:
+            upd_cpu.append(time.thread_time() - c0)
+
+    sm.process = timed
 
     def on_event(ev, runs):
         r = runs["rosam"]
@@ -62,6 +73,7 @@ def run(spec: str, refine: bool, keep_ranges: bool = True, **overrides):
             rss.append((ev.t, rss_mb(), out / 2 ** 20))
 
     res = run_estimators(src, {"rosam": sm}, refine=refine, on_event=on_event, keep_ranges=keep_ranges)
+    sm.upd_cpu = np.array(upd_cpu)
     return src, sm, res, run_metrics(res)["estimators"]["rosam"], np.array(upd), np.array(rss).reshape(-1, 3)
 
 
@@ -74,6 +86,7 @@ def bench_plaza(args):
     for label, over in (("sliding window (lag %g s)" % Config().rosam.lag_s, {}), ("full iSAM2 (no marginalisation)", {"lag_s": 0.0})):
         src, sm, res, m, upd, _ = run(args.source, refine=label.startswith("sliding"), **over)
         rows.append((label, m["ate_online_m"], m["ate_final_m"], m["wall_s"], m["realtime_factor"], pct(upd, 50), pct(upd, 99)))
+        rows.append(("  per-update CPU time (this thread)", None, None, None, None, pct(sm.upd_cpu, 50), pct(sm.upd_cpu, 99)))
         if label.startswith("sliding"):
             rows.append(("  + refine (batch LM from the smoother)", None, m["ate_refined_m"], m["refine_s"], None, None, None))
             t0 = time.perf_counter()

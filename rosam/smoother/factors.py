@@ -21,42 +21,34 @@ import gtsam
 import numpy as np
 
 
-def range_error_and_jacobians(pose, anchor, calib, offset, z):
-    """Error and Jacobians (1x3 pose in gtsam's tangent, 1x2 anchor, 1x2 calibration)."""
-    x, y, th = pose
-    c, s_ = math.cos(th), math.sin(th)
-    dx, dy = offset
-    px = x + c * dx - s_ * dy
-    py = y + s_ * dx + c * dy
-    ex, ey = px - anchor[0], py - anchor[1]
-    r = math.hypot(ex, ey)
-    scale, bias = calib
-    err = scale * r + bias - z
-    if r < 1e-9:  # on top of the anchor: the direction is undefined, any unit vector will do
-        ux, uy = 1.0, 0.0
-    else:
-        ux, uy = ex / r, ey / r
-    # d p / d(vx, vy, w) = R [I | perp(d)] with perp(d) = (-dy, dx).
-    gx = ux * c + uy * s_
-    gy = -ux * s_ + uy * c
-    Hp = np.array([[scale * gx, scale * gy, scale * (-gx * dy + gy * dx)]])
-    Ha = np.array([[-scale * ux, -scale * uy]])
-    Hc = np.array([[r, 1.0]])
-    return err, Hp, Ha, Hc
-
-
 def calibrated_range_factor(pose_key, anchor_key, calib_key, offset, z, noise) -> gtsam.CustomFactor:
-    off = (float(offset[0]), float(offset[1]))
+    """The callback runs at every linearisation of every range factor (the online pass's
+    and refine's hot path): plain floats, the error and Jacobians inline, no helper call."""
+    dx, dy = float(offset[0]), float(offset[1])
     z = float(z)
+    cos, sin, hypot, arr = math.cos, math.sin, math.hypot, np.array
 
     def error(this, values, H):
         p = values.atPose2(pose_key)
-        a = values.atPoint2(anchor_key)
-        cal = values.atVector(calib_key)
-        e, Hp, Ha, Hc = range_error_and_jacobians((p.x(), p.y(), p.theta()), a, cal, off, z)
+        ax, ay = values.atPoint2(anchor_key).tolist()
+        scale, bias = values.atVector(calib_key).tolist()
+        th = p.theta()
+        c, s_ = cos(th), sin(th)
+        ex = p.x() + c * dx - s_ * dy - ax
+        ey = p.y() + s_ * dx + c * dy - ay
+        r = hypot(ex, ey)
         if H is not None:
-            H[0], H[1], H[2] = Hp, Ha, Hc
-        return np.array([e])
+            if r < 1e-9:  # on top of the anchor: the direction is undefined, any unit vector will do
+                ux, uy = 1.0, 0.0
+            else:
+                ux, uy = ex / r, ey / r
+            # d sensor / d(vx, vy, w) = R [I | perp(d)] with perp(d) = (-dy, dx).
+            gx = ux * c + uy * s_
+            gy = -ux * s_ + uy * c
+            H[0] = arr([[scale * gx, scale * gy, scale * (gy * dx - gx * dy)]])
+            H[1] = arr([[-scale * ux, -scale * uy]])
+            H[2] = arr([[r, 1.0]])
+        return arr([scale * r + bias - z])
 
     return gtsam.CustomFactor(noise, [pose_key, anchor_key, calib_key], error)
 

@@ -115,6 +115,7 @@ class Smoother:
         self._anchor_prior: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._rejects_in_row: dict[str, int] = {}
         self._calib: dict[int, np.ndarray] = {}
+        self._calib_out: RangeCalibration | None = None
         self._calib_cov: dict[int, np.ndarray] = {}
         # incremental phase
         self._isam = None
@@ -244,16 +245,23 @@ class Smoother:
                 self._kf_pose[rec.j] = compose(self._kf_pose[rec.i], rec.rel)
             self._anchor_xy.update(self._anchor_first)
             self._calib = {ck: np.array([1.0, 0.0]) for ck in self._calib}
+            self._calib_out = None
             graph, values = self._full_graph()
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
             self._adopt(result, range(len(self._kf_pose)))
             return self.final_trajectory()
         finally:
             self._kf_pose, self._anchor_xy, self._calib = saved
+            self._calib_out = None
             self._publish_anchors()
 
     # ------------------------------------------------------------------ public extras
     def calibration(self) -> RangeCalibration:
+        if self._calib_out is None:  # cached: estimate() asks after every odometry event
+            self._calib_out = self._calibration()
+        return self._calib_out
+
+    def _calibration(self) -> RangeCalibration:
         g = self._calib.get(C(0), np.array([1.0, 0.0]))
         per = {}
         if self.cfg.per_anchor_calibration:
@@ -426,6 +434,7 @@ class Smoother:
             self._anchor_prior[a] = (self._anchor_xy[a].copy(), self._anchor_cov[a].copy())
         ck = self._calib_key(a)
         new_calib = ck not in self._calib
+        self._calib_out = None
         if new_calib:
             self._calib[ck] = np.array([1.0, 0.0])
             self._calib_cov[ck] = self._calib_prior_cov()
@@ -553,24 +562,36 @@ class Smoother:
     def _adopt(self, values: gtsam.Values, kf_indices) -> bool:
         """Take poses, anchors and calibration from a solve, all or nothing: a solve with
         any non-finite value is refused (an estimator never emits NaN)."""
+        block = None
+        if isinstance(kf_indices, range) and kf_indices.step == 1 and len(kf_indices):
+            # One call for the whole window: the Values hold exactly these keyframes, in key
+            # order, when the first and last exist and the count matches.
+            P = gtsam.utilities.extractPose2(values)
+            if (len(P) == len(kf_indices) and values.exists(X(kf_indices.start))
+                    and values.exists(X(kf_indices.stop - 1))):
+                block = P
         poses = {}
-        for i in kf_indices:
-            k = X(i)
-            if values.exists(k):
-                p = values.atPose2(k)
-                poses[i] = (p.x(), p.y(), p.theta())
+        if block is None:
+            for i in kf_indices:
+                k = X(i)
+                if values.exists(k):
+                    p = values.atPose2(k)
+                    poses[i] = (p.x(), p.y(), p.theta())
         anchors = {a: values.atPoint2(L(j)) for a, j in self._anchor_index.items() if values.exists(L(j))}
         calib = {ck: values.atVector(ck) for ck in self._calib if values.exists(ck)}
         flat = [v for p in poses.values() for v in p] + [float(v) for a in anchors.values() for v in a] \
             + [float(v) for c in calib.values() for v in c]
-        if not all(math.isfinite(v) for v in flat):
+        if not all(math.isfinite(v) for v in flat) or (block is not None and not np.all(np.isfinite(block))):
             return False
+        if block is not None:
+            self._kf_pose.array()[kf_indices.start:kf_indices.stop] = block
         for i, p in poses.items():
-            self._kf_pose[i] = np.array(p)
+            self._kf_pose[i] = p
         for a, xy in anchors.items():
             self._anchor_xy[a] = np.asarray(xy, dtype=float)
         for ck, c in calib.items():
             self._calib[ck] = np.asarray(c, dtype=float)
+        self._calib_out = None
         self._publish_anchors()
         return True
 
