@@ -186,3 +186,20 @@ def test_without_history_nothing_grows_with_the_log_and_the_estimate_is_the_same
     off = Smoother(SmootherConfig(range_sigma=0.1, keep_history=False), EstimatorContext(**ctx))
     feed(off, events[:300])
     assert off._ranges == []
+
+
+def test_fast_refine_lands_where_the_joint_custom_factor_solve_does():
+    events, truth = circle_events(outliers=0.05, seed=5)
+    out = {}
+    for method in ("alternating", "custom"):
+        sm = Smoother(SmootherConfig(range_sigma=0.1, refine_method=method),
+                      EstimatorContext(start_pose=tuple(truth[0, 1:])))
+        feed(sm, events)
+        out[method] = (sm.refine(), sm.calibration(), sm.estimate().anchors)
+    (ta, ca, aa), (tc, cc, ac) = out["alternating"], out["custom"]
+    assert np.max(np.abs(ta.xy - tc.xy)) < 0.01
+    assert ca.scale == pytest.approx(cc.scale, abs=1e-3) and ca.offset == pytest.approx(cc.offset, abs=0.01)
+    for a in aa:
+        assert np.linalg.norm(aa[a].xy - ac[a].xy) < 0.01
+        assert aa[a].cov is not None and np.all(np.isfinite(aa[a].cov))
+    assert position_rmse(ta, truth) < 0.3

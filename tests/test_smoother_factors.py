@@ -100,3 +100,21 @@ def test_composed_odometry_covariance_matches_sampling():
         samples.append(gtsam.Pose2(*inc.pose).localCoordinates(p))
     emp = np.cov(np.array(samples).T)
     np.testing.assert_allclose(emp, inc.cov, rtol=0.15, atol=2e-5)
+
+
+def test_calibration_step_recovers_scale_and_offset_and_downweights_outliers():
+    from rosam.smoother.refine import calibration_step, robust_weights
+    rng = np.random.default_rng(3)
+    d = rng.uniform(2.0, 40.0, 400)
+    z = 1.07 * d + 0.15 + rng.normal(0, 0.05, 400)
+    z[:20] += rng.uniform(1.0, 5.0, 20)  # NLOS: long ranges
+    sigma = np.full(400, 0.05)
+    calib = np.array([[1.0, 0.0]])
+    for _ in range(20):  # IRLS from scale 1, offset 0
+        calib, covs = calibration_step(d, z, sigma, np.zeros(400, int), "huber", 1.345,
+                                       np.array([1.0, 0.0]), np.diag([0.2 ** 2, 1.0]), calib)
+    assert calib[0, 0] == pytest.approx(1.07, abs=2e-3)
+    assert calib[0, 1] == pytest.approx(0.15, abs=0.03)
+    assert covs[0].shape == (2, 2) and np.all(np.linalg.eigvalsh(covs[0]) > 0)
+    w = robust_weights(np.array([0.5, 1.345, 10.0]), "huber", 1.345)
+    np.testing.assert_allclose(w, [1.0, 1.0, 0.1345])

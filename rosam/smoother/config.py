@@ -51,4 +51,9 @@ class SmootherConfig:
     # every factor's record for it (only ever for a finite source; a live one keeps none, and
     # off, memory stays flat on any log).
     keep_history: bool = True
+    # "alternating": native range factors on ranges corrected by the current calibration,
+    # alternated with a closed-form calibration update (the same cost, ~Nx faster);
+    # "custom": one joint solve with the calibrated Python CustomFactor.
+    refine_method: str = "alternating"
+    refine_max_outer: int = 12
     refine_max_iterations: int = 100

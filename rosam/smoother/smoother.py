@@ -45,6 +45,7 @@ from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
 from .motion import (Increment, MotionNoise, adjoint, between_many, compose, compose_many,
                      interpolate_relative, inverse, odometry_step)
+from .refine import RangeArrays, alternating_refine
 from .rows import Rows
 
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
@@ -212,6 +213,17 @@ class Smoother:
         if not self._history:
             self.stats.extra["refine"] = "skipped: no history kept"
             return self.final_trajectory()
+        if self.cfg.refine_method == "custom":
+            return self._refine_custom()
+        try:
+            self._refine_alternating()
+        except SOLVER_ERRORS as e:
+            self._internal_error(e)
+        return self.final_trajectory()
+
+    def _refine_custom(self) -> Trajectory:
+        """The joint solve with the calibrated CustomFactor (slow: a Python callback per
+        range per iteration); kept to check the alternating solve against."""
         try:
             graph, values = self._full_graph()
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
@@ -229,6 +241,67 @@ class Smoother:
         except SOLVER_ERRORS as e:
             self._internal_error(e)
         return self.final_trajectory()
+
+    def _refine_alternating(self) -> None:
+        """Native range factors on ranges corrected by the current calibration, alternated
+        with a closed-form calibration update (rosam/smoother/refine.py): the same cost."""
+        cfg = self.cfg
+        recs = self._ranges + self._refine_only
+        n_kf = len(self._kf_pose)
+        ckeys = list(self._calib)
+        cindex = {ck: m for m, ck in enumerate(ckeys)}
+        anchors = list(self._anchor_index)
+        R = RangeArrays(
+            k=np.fromiter((r.k for r in recs), dtype=np.int64, count=len(recs)),
+            offset=np.array([r.offset for r in recs], dtype=float).reshape(-1, 2),
+            z=np.fromiter((r.z for r in recs), dtype=float, count=len(recs)),
+            sigma=np.fromiter((r.sigma for r in recs), dtype=float, count=len(recs)),
+            pose_key=np.fromiter((X(r.k) for r in recs), dtype=np.int64, count=len(recs)),
+            anchor_key=np.fromiter((L(self._anchor_index[r.anchor]) for r in recs), dtype=np.int64, count=len(recs)),
+            anchor=np.fromiter((self._anchor_index[r.anchor] for r in recs), dtype=np.int64, count=len(recs)),
+            calib=np.fromiter((cindex[self._calib_key(r.anchor)] for r in recs), dtype=np.int64, count=len(recs)))
+        g = gtsam.NonlinearFactorGraph()
+        g.add(F.pose_prior(X(0), self._start, self._first_cov))
+        for rec in self._betweens:
+            g.add(between(rec))
+        for a, (xy, cov) in self._anchor_prior.items():
+            if a in self._known:
+                g.add(F.anchor_prior(L(self._anchor_index[a]), xy, cov))
+        v = gtsam.Values()
+        for i in range(n_kf):
+            v.insert(X(i), gtsam.Pose2(*self._kf_pose[i]))
+        for a, j in self._anchor_index.items():
+            v.insert(L(j), self._anchor_xy[a])
+
+        def read_state(values):
+            P = gtsam.utilities.extractPose2(values)
+            A = np.zeros((len(anchors), 2))
+            for a, j in self._anchor_index.items():
+                A[j] = values.atPoint2(L(j))
+            return P, A
+
+        calib0 = np.array([self._calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
+        result, graph, calib, covs, n_outer = alternating_refine(
+            g, v, R, calib0, read_state, self._noise, cfg.robust_kernel, cfg.robust_k,
+            np.array([1.0, 0.0]), self._calib_prior_cov(), calibrate=cfg.calibrate,
+            max_outer=cfg.refine_max_outer, max_iterations=cfg.refine_max_iterations)
+        self.stats.extra["refine_outer_iterations"] = n_outer
+        if not (np.all(np.isfinite(calib)) and np.all(calib[:, 0] > 0)):
+            return
+        for ck, c in zip(ckeys, calib):
+            result.insert(ck, np.asarray(c, dtype=float))
+        if not self._adopt(result, range(n_kf)):
+            return
+        for ck, cc in zip(ckeys, covs):
+            self._calib_cov[ck] = cc
+        try:  # anchors' marginals given the calibration (its own covariance is apart)
+            marg = gtsam.Marginals(graph, result)
+            for a, j in self._anchor_index.items():
+                self._anchor_cov[a] = marg.marginalCovariance(L(j))
+        except SOLVER_ERRORS:
+            pass
+        self._refined = True
+        self._publish_anchors()
 
     def batch_from_dead_reckoning(self) -> Trajectory:
         """For comparison (scripts/bench_smoother.py): the same factors solved in one batch

@@ -1,0 +1,135 @@
+"""The final batch refinement, solved fast: native range factors on calibrated ranges,
+alternated with a closed-form update of the range calibration.
+
+The calibrated range cost of one range is rho((s * d + b - z) / sigma), d the sensor-anchor
+distance, (s, b) the range scale and offset. For fixed (s, b) that is exactly
+rho((d - (z - b) / s) / (sigma / s)): gtsam's native RangeFactorWithTransform2D on the
+pre-corrected range (z - b) / s with noise sigma / s, the same cost, evaluated in C++ (a Python
+CustomFactor costs a callback per factor per LM iteration: ~20 s on Plaza1's whole log). For
+fixed geometry, (s, b) is a weighted linear least squares (one IRLS step of the same robust
+kernel, plus the calibration's prior). Alternating the two is block coordinate descent on the
+one joint cost, so its fixed point is the joint optimum's stationary point. The offset stays
+a variable of the native solve (gtsam's bias-key range factor), only the scale alternates.
+Measured on Plaza1 (scripts/bench_smoother.py plaza): 12 outer iterations, ~1 s, the same
+ATE, anchors and calibration (to 1e-4) as the joint CustomFactor solve's ~14 s.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from .graph import levenberg_marquardt
+
+
+@dataclass
+class RangeArrays:
+    """The log's range factors as arrays (one row per range)."""
+
+    k: np.ndarray  # (N,) keyframe index
+    offset: np.ndarray  # (N, 2) sensor offset in the keyframe's frame
+    z: np.ndarray  # (N,)
+    sigma: np.ndarray  # (N,)
+    pose_key: np.ndarray  # (N,) gtsam keys
+    anchor_key: np.ndarray  # (N,)
+    anchor: np.ndarray  # (N,) anchor index (row of the anchors array)
+    calib: np.ndarray  # (N,) index into the calibration list
+
+
+def robust_weights(r: np.ndarray, kernel: str, k: float) -> np.ndarray:
+    """IRLS weights w(r) = rho'(r) / r of the kernels gtsam's mEstimators implement."""
+    a = np.abs(r)
+    kernel = kernel.lower()
+    if kernel == "huber":
+        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
+    if kernel == "cauchy":
+        return 1.0 / (1.0 + (r / k) ** 2)
+    if kernel == "tukey":
+        return np.where(a <= k, (1.0 - (r / k) ** 2) ** 2, 0.0)
+    return np.ones_like(r)
+
+
+def distances(R: RangeArrays, poses: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Sensor-anchor distance of every range (poses (K, 3), anchors (J, 2))."""
+    p = poses[R.k]
+    a = anchors[R.anchor]
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    sx = p[:, 0] + c * R.offset[:, 0] - s * R.offset[:, 1]
+    sy = p[:, 1] + s * R.offset[:, 0] + c * R.offset[:, 1]
+    return np.hypot(sx - a[:, 0], sy - a[:, 1])
+
+
+def calibration_step(d, z, sigma, calib, kernel, k, prior_mean, prior_cov, current):
+    """Weighted least squares for each calibration (s, b) given distances. Returns the new
+    (M, 2) calibration and each one's (2, 2) covariance (conditional on the geometry)."""
+    out, covs = current.copy(), []
+    P_inv = np.linalg.inv(prior_cov)
+    for m in range(len(current)):
+        sel = calib == m
+        s0, b0 = current[m]
+        w = robust_weights((s0 * d[sel] + b0 - z[sel]) / sigma[sel], kernel, k) / sigma[sel] ** 2
+        A = np.column_stack([d[sel], np.ones(int(sel.sum()))])
+        H = A.T @ (A * w[:, None]) + P_inv
+        g = A.T @ (w * z[sel]) + P_inv @ prior_mean
+        try:
+            out[m] = np.linalg.solve(H, g)
+            covs.append(np.linalg.inv(H))
+        except np.linalg.LinAlgError:
+            covs.append(prior_cov.copy())
+    return out, covs
+
+
+def bias_key(m: int) -> int:
+    return (ord("b") << 56) | m
+
+
+def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, R: RangeArrays,
+                       calib: np.ndarray, read_state, noise, kernel: str, k: float,
+                       prior_mean: np.ndarray, prior_cov: np.ndarray, calibrate: bool = True,
+                       max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5):
+    """Solve the batch by alternation. ``base_graph``: every factor but the ranges (no
+    calibration variables); ``values``: poses and anchors; ``read_state(values)`` -> (poses
+    (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
+
+    The offset is strongly coupled to the anchors (a longer range or a farther anchor), so it
+    stays in the native solve: ranges divided by the scale, z / s = d + b / s, with gtsam's
+    RangeFactorWithTransformBias2D and b / s a variable; only the scale is held per solve
+    (odometry fixes the metric scale, so it couples weakly), and (s, b) are then re-fitted
+    jointly in closed form. Returns (values (with the bias keys), graph of the last solve,
+    calibration (M, 2), calibration covariances, outer iterations)."""
+    covs = [prior_cov.copy() for _ in range(len(calib))]
+    graph = base_graph
+    n_outer = 0
+    M = len(calib)
+    for n_outer in range(1, max_outer + 1):
+        graph = gtsam.NonlinearFactorGraph(base_graph)
+        s = calib[R.calib, 0]
+        zc = R.z / s
+        sc = R.sigma / np.abs(s)
+        v = gtsam.Values(values)
+        for m in range(M):
+            key = bias_key(m)
+            if v.exists(key):
+                v.update(key, float(calib[m, 1] / calib[m, 0]))
+            else:
+                v.insert(key, float(calib[m, 1] / calib[m, 0]))
+            graph.add(gtsam.PriorFactorDouble(key, float(prior_mean[1] / calib[m, 0]),
+                                              gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(prior_cov[1, 1]) / calib[m, 0]))))
+        for i in range(len(R.z)):
+            graph.add(gtsam.RangeFactorWithTransformBias2D(
+                int(R.pose_key[i]), int(R.anchor_key[i]), bias_key(int(R.calib[i])), float(zc[i]),
+                noise(float(sc[i])), gtsam.Pose2(float(R.offset[i, 0]), float(R.offset[i, 1]), 0.0)))
+        values = levenberg_marquardt(graph, v, max_iterations)
+        for m in range(M):
+            calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
+        if not calibrate:
+            break
+        poses, anchors = read_state(values)
+        d = distances(R, poses, anchors)
+        new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
+        change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
+        calib = new
+        if change < tol:
+            break
+    return values, graph, calib, covs, n_outer
