@@ -203,3 +203,49 @@ def test_fast_refine_lands_where_the_joint_custom_factor_solve_does():
         assert np.linalg.norm(aa[a].xy - ac[a].xy) < 0.01
         assert aa[a].cov is not None and np.all(np.isfinite(aa[a].cov))
     assert position_rmse(ta, truth) < 0.3
+
+
+def _known_run(start_known: bool):
+    import dataclasses
+    src = open_source("sim:known", Config())
+    ctx = EstimatorContext.from_meta(src.meta)
+    if not start_known:
+        ctx = dataclasses.replace(ctx, start_pose=None)  # as in `rosam live` with `lec` anchors
+    sm = Smoother(SmootherConfig(), ctx)
+    res = run_estimators(src, {"rosam": sm})
+    return src, sm, res, run_metrics(res)["estimators"]["rosam"]
+
+
+def test_start_pose_from_ranges_to_known_anchors():
+    _, _, _, with_start = _known_run(True)
+    src, sm, res, m = _known_run(False)
+    fix = sm.stats.extra["start_fix"]
+    assert fix is not None and fix["n_anchors"] >= 3
+    assert m["ate_final_m"] <= max(2.0 * with_start["ate_final_m"], 0.02) and m["ate_final_m"] < 0.1
+    assert m["ranges_rejected"] <= with_start["ranges_rejected"] + 5
+    # known anchors fix the frame: the online pose is compared unaligned
+    gt = src.meta.ground_truth.trajectory
+    on = res.runs["rosam"].online.trajectory()
+    i = int(np.searchsorted(on.t, gt.t[0] + 20.0))
+    err = math.hypot(on.poses[i, 0] - np.interp(on.t[i], gt.t, gt.poses[:, 0]),
+                     on.poses[i, 1] - np.interp(on.t[i], gt.t, gt.poses[:, 1]))
+    assert err < 0.2
+    assert abs(math.remainder(sm.stats.extra["start_heading"] - gt.poses[0, 2], 2 * math.pi)) < 0.3
+
+
+def test_without_start_pose_nor_known_anchors_the_origin_is_the_frame():
+    events, truth = circle_events(duration=30.0)
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext())
+    feed(sm, events)
+    assert "start_fix" not in sm.stats.extra
+    np.testing.assert_allclose(sm.final_trajectory().poses[0], [0.0, 0.0, 0.0], atol=0.05)
+
+
+def test_no_fix_in_time_starts_at_the_anchors_centroid_and_never_raises():
+    events, truth = circle_events(duration=60.0)
+    known = tuple(KnownAnchor(a, x, y, 0.05) for a, (x, y) in ANCHORS.items())
+    only_two = [e for e in events if not isinstance(e, RangeEvent) or e.anchor in ("a", "b")]
+    sm = Smoother(SmootherConfig(range_sigma=0.1, start_max_wait_s=5.0), EstimatorContext(known_anchors=known))
+    feed(sm, only_two)
+    assert sm.stats.extra["start_fix"] is None
+    assert len(sm.final_trajectory()) > 0 and np.all(np.isfinite(sm.final_trajectory().poses))

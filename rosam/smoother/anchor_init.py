@@ -568,6 +568,17 @@ class AnchorInitializer:
                 tr.xy = list(xy)
                 tr.new_since_solve = _FORCE
 
+    def transform_positions(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Map every stored robot position through ``fn`` ((N, 2) -> (N, 2)), e.g. the
+        rotation that fixes the frame's heading after start-up; forces a re-solve."""
+        for tr in self._tracks.values():
+            if not tr.t:
+                continue
+            xy = np.asarray(fn(np.asarray(tr.xy, dtype=float).reshape(-1, 2)), dtype=float)
+            if xy.shape == (len(tr.t), 2) and np.all(np.isfinite(xy)):
+                tr.xy = list(xy)
+                tr.new_since_solve = _FORCE
+
     def set_calibration(self, scale: float = 1.0, offset: float = 0.0) -> None:
         """Ranges are corrected as (range - offset) / scale before solving. Ignored when not
         finite or the scale is not positive. Forces a re-solve of unresolved anchors."""

@@ -26,6 +26,14 @@ class SmootherConfig:
     # Without odometry: a random-walk motion prior between poses (m / sqrt(s)).
     random_walk_sigma: float = 1.0
     no_odometry_after_s: float = 2.0
+    # Without a start pose but with 3+ known anchors: the start position from the first
+    # ranges (StartFinder over start_window_s, its uncertainty floored at start_range_sigma),
+    # an uninformative heading prior, the heading found once start_heading_after_m driven.
+    start_window_s: float = 2.0
+    start_range_sigma: float = 0.1
+    start_max_wait_s: float = 30.0
+    start_heading_sigma: float = 3.14159
+    start_heading_after_m: float = 1.5
     # Gauge: the first pose is the frame.
     first_pose_sigma_xy: float = 0.01
     first_pose_sigma_theta: float = 0.01

@@ -36,6 +36,7 @@ import numpy as np
 from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats, RangeCalibration
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.source import EstimatorContext
+from rosam.core.trilateration import StartFinder
 from rosam.core.trajectory import Trajectory
 
 from . import factors as F
@@ -128,6 +129,17 @@ class Smoother:
         self._anchors_out: dict[str, AnchorEstimate] = {}
         self._refined = False
         self._first_cov = np.diag([cfg.first_pose_sigma_xy ** 2] * 2 + [cfg.first_pose_sigma_theta ** 2])
+        # No start pose but 3+ known anchors (live among surveyed anchors): the frame is the
+        # anchors', so the start position comes from the first ranges (events are held until
+        # StartFinder fixes it) and the heading from the first metres of motion.
+        self._finder: StartFinder | None = None
+        self._held: list[Event] = []
+        self._heading_known = True
+        if context.start_pose is None and len(self._known) >= 3:
+            self._finder = StartFinder({a.id: (a.x, a.y) for a in self._known.values()},
+                                       window_s=cfg.start_window_s, range_sigma=cfg.start_range_sigma)
+            self._heading_known = False
+        self._startup_m = 0.0  # distance driven during start-up
         self._good_ranges = 0  # self._n_ranges at the last successful update
         self._refine_only: list[RangeRecord] = []  # buffered ranges on keyframes already marginalised
 
@@ -140,6 +152,9 @@ class Smoother:
             self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
             return
         try:
+            if self._finder is not None:
+                self._hold(event)
+                return
             if self._t0 is None:
                 self._t0 = event.t
             if isinstance(event, OdometryEvent):
@@ -164,6 +179,8 @@ class Smoother:
 
     def finish(self) -> None:
         try:
+            if self._finder is not None:
+                self._begin_without_fix()
             self._flush_pending(force=True)
             if self._kf_pose and (self._inc.distance > 0 or self._track_t and self._track_t[-1] > self._kf_t[-1]):
                 self._new_keyframe(self._t_last)
@@ -342,6 +359,79 @@ class Smoother:
                    for a, j in self._anchor_index.items() if C(j + 1) in self._calib}
         return RangeCalibration(scale=float(g[0]), offset=float(g[1]), per_anchor=per)
 
+    # ------------------------------------------------------------------ start from ranges
+    def _hold(self, ev: Event) -> None:
+        if self._held and ev.t < self._held[-1].t:
+            self.stats.events_dropped += 1
+            return
+        self._held.append(ev)
+        fix = self._finder.add(ev) if isinstance(ev, RangeEvent) else None
+        if fix is not None and np.all(np.isfinite(fix.xy)) and np.all(np.isfinite(fix.cov)):
+            self.stats.extra["start_fix"] = {"xy": [float(v) for v in fix.xy], "rms_residual_m": float(fix.rms_residual_m),
+                                             "n_anchors": int(fix.n_anchors), "after_s": float(ev.t - self._held[0].t)}
+            self._begin(fix.xy, np.asarray(fix.cov, dtype=float))
+        elif ev.t - self._held[0].t > self.cfg.start_max_wait_s:
+            self._begin_without_fix()
+
+    def _begin_without_fix(self) -> None:
+        """No fix in time (anchors out of reach, on one line): start at the anchors' centroid
+        with a prior as wide as their spread; the ranges place the robot from there."""
+        xy = np.array([[a.x, a.y] for a in self._known.values()])
+        spread = max(float(np.max(np.linalg.norm(xy - xy.mean(axis=0), axis=1))), 1.0)
+        self.stats.extra["start_fix"] = None
+        self._begin(xy.mean(axis=0), np.eye(2) * spread ** 2)
+
+    def _begin(self, xy, cov) -> None:
+        floor = self.cfg.first_pose_sigma_xy ** 2
+        self._start = np.array([float(xy[0]), float(xy[1]), 0.0])
+        self._first_cov = np.zeros((3, 3))
+        self._first_cov[:2, :2] = 0.5 * (cov + cov.T) + np.eye(2) * floor
+        self._first_cov[2, 2] = self.cfg.start_heading_sigma ** 2
+        self._finder = None
+        held, self._held = self._held, []
+        for ev in held:
+            self.process(ev)
+
+    def _find_heading(self) -> None:
+        """The start-up window was dead-reckoned with heading 0 from the fixed position: the
+        heading that best explains its ranges to known anchors (a robust grid search, then
+        finer), applied as a rotation of the window about the start."""
+        known = [r for r in self._ranges if r.anchor in self._known]
+        self._heading_known = True
+        if len(known) < 3:
+            return
+        P = self._kf_pose.array()
+        k = np.array([r.k for r in known])
+        off = np.array([r.offset for r in known])
+        z = np.array([r.z for r in known])
+        A = np.array([[self._known[r.anchor].x, self._known[r.anchor].y] for r in known])
+        s0 = self._start[:2]
+        rel = P[k, :2] - s0
+
+        def cost(dth):
+            c, s_ = math.cos(dth), math.sin(dth)
+            th = P[k, 2] + dth
+            px = s0[0] + c * rel[:, 0] - s_ * rel[:, 1] + np.cos(th) * off[:, 0] - np.sin(th) * off[:, 1]
+            py = s0[1] + s_ * rel[:, 0] + c * rel[:, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]
+            r = np.hypot(px - A[:, 0], py - A[:, 1]) - z
+            return float(np.sum(np.log1p((r / self.cfg.range_sigma) ** 2)))  # Cauchy: outliers bounded
+
+        grid = np.linspace(-math.pi, math.pi, 72, endpoint=False)
+        best = min(grid, key=cost)
+        best = min(best + np.linspace(-0.1, 0.1, 41), key=cost)
+        c, s_ = math.cos(best), math.sin(best)
+        Rm = np.array([[c, -s_], [s_, c]])
+        P[:, :2] = s0 + (P[:, :2] - s0) @ Rm.T
+        P[:, 2] = (P[:, 2] + best + math.pi) % (2 * math.pi) - math.pi
+        self._start[2] = P[0, 2]
+        for a in self._anchor_index:  # anchors fixed from the window's dead reckoning turn with it
+            if a not in self._known:
+                self._anchor_xy[a] = s0 + Rm @ (self._anchor_xy[a] - s0)
+                self._anchor_first[a] = self._anchor_xy[a].copy()
+        if hasattr(self._init, "transform_positions"):
+            self._init.transform_positions(lambda xy: s0 + (xy - s0) @ Rm.T)
+        self.stats.extra["start_heading"] = float(self._start[2])
+
     # ------------------------------------------------------------------ events
     def _on_odometry(self, ev: OdometryEvent) -> None:
         if not self._kf_pose:
@@ -425,6 +515,8 @@ class Smoother:
         base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
         J = adjoint(inverse(rel))
         self._kf_cov = J @ base @ J.T + cov
+        if self._phase == "startup":
+            self._startup_m += self._inc.distance
         self._inc = Increment()
         self.stats.extra["keyframes"] = i + 1
         if self._phase == "startup":
@@ -567,6 +659,10 @@ class Smoother:
                  or waited >= 2 * self.cfg.init_max_wait_s or (force and len(self._kf_pose) > 1))
         if not ready:
             return
+        if not self._heading_known and not self._range_only:
+            if self._startup_m < self.cfg.start_heading_after_m and not force:
+                return  # the heading is not observable before the robot has moved
+            self._find_heading()
         # Buffered ranges of the initialised anchors join the batch.
         for a in list(self._anchor_index):
             for rec in self._buffer.pop(a, []):
@@ -610,7 +706,7 @@ class Smoother:
         """Every recorded factor (from keyframe ``first`` on) and the current values."""
         g = gtsam.NonlinearFactorGraph()
         cfg = self.cfg
-        g.add(F.pose_prior(X(0), self._start, np.diag([cfg.first_pose_sigma_xy ** 2] * 2 + [cfg.first_pose_sigma_theta ** 2])))
+        g.add(F.pose_prior(X(0), self._start, self._first_cov))
         for rec in self._betweens:
             g.add(between(rec))
         for a, (xy, cov) in self._anchor_prior.items():
@@ -756,7 +852,7 @@ class Smoother:
             lo_try = lo if attempt < 2 else n - 1
             g = gtsam.NonlinearFactorGraph()
             g.add(F.pose_prior(X(lo_try), self._kf_pose[lo_try], _DEFAULT_WINDOW_POSE_COV if lo_try else
-                               np.diag([self.cfg.first_pose_sigma_xy ** 2] * 2 + [self.cfg.first_pose_sigma_theta ** 2])))
+                               self._first_cov))
             for a, j in self._anchor_index.items():
                 g.add(F.anchor_prior(L(j), self._anchor_xy[a], self._anchor_cov.get(a, np.eye(2)) + np.eye(2) * 1e-4))
             for ck in self._calib:
