@@ -97,6 +97,11 @@ class EKFConfig:
     range_calibration: str = "global"  # global | per_anchor | off
     scale_sigma0: float = 0.1  # prior sigma around 1
     offset_sigma0: float = 0.5  # m, prior sigma around 0
+    # Hold the scale at 1 (offset still learnt) until an odometry event arrives. Without a
+    # metric motion reference the scale is not observable from ranges (it trades exactly
+    # against the map's size); measured on sim:noodom the EKF then drifts to s = 0.92 with
+    # the map 9 % too large, though its anchors are surveyed to 0.1 m (readme).
+    scale_needs_odometry: bool = True
 
     # --- gauge (seed failure cases 1 and 3) --------------------------------------------
     # Default: the start pose (from the source, small covariance) is the gauge; the first

@@ -66,6 +66,7 @@ class EKF:
         self._t_pose: float | None = None  # time the pose in x refers to
         self._t_odom: float | None = None  # end of the last odometry interval
         self._has_odometry = False
+        self._scale_held: list[int] = []  # scale entries held at 1 until odometry arrives
         self._heading_odom = float(start[2])
         self._rejections: Counter[str] = Counter()
         self._median: dict[str, deque] = {}
@@ -108,7 +109,16 @@ class EKF:
         return i
 
     def _add_calibration(self, key: str) -> None:
-        self.cal_index[key] = self._grow([1.0, 0.0], [self.cfg.scale_sigma0 ** 2, self.cfg.offset_sigma0 ** 2])
+        i = self._grow([1.0, 0.0], [self.cfg.scale_sigma0 ** 2, self.cfg.offset_sigma0 ** 2])
+        self.cal_index[key] = i
+        if self.cfg.scale_needs_odometry and not self._has_odometry:
+            # Ranges alone cannot tell a range scale from the map's size (z = s d is unchanged
+            # when the map grows by k and s shrinks by k); the EKF's linearisation then drifts
+            # along that direction faster than anchor priors hold it (readme). Hold s at 1
+            # until odometry gives the metric.
+            self._locked[i] = True
+            self.P[i, i] = 0.0
+            self._scale_held.append(i)
 
     def _add_anchor(self, aid: str, xy, cov: np.ndarray, cross_with_robot: bool = False) -> None:
         if self.cal_mode == "per_anchor":
@@ -327,6 +337,11 @@ class EKF:
         self.P[3:5, :] = 0.0
         self.P[:, 3:5] = 0.0
         self.P[3, 3] = self.P[4, 4] = self.cfg.q_other
+        if not self._has_odometry:
+            for i in self._scale_held:  # a metric reference now: learn the scale from its prior
+                self._locked[i] = False
+                self.P[i, i] = self.cfg.scale_sigma0 ** 2
+            self._scale_held = []
         self._has_odometry = True
         self._t_odom = self._t_pose = ev.t
         self._heading_odom += ev.dheading

@@ -211,3 +211,19 @@ def test_odometry_noise_grows_with_distance_not_with_the_odometry_rate():
     assert np.allclose(covs[0][2, 2], 0.01 ** 2 * 2.0, rtol=1e-6)
     # heading noise feeds the lateral (y) variance; finer steps integrate it more exactly
     assert np.allclose(covs[0], covs[1], rtol=0.05, atol=1e-9)
+
+
+def test_range_scale_is_held_until_odometry_gives_the_metric():
+    # Ranges alone: z = s d cannot tell s from the map's size, so s stays 1 (offset learnt);
+    # the first odometry event frees it with its prior variance.
+    ekf = _known_ekf()
+    i = ekf.cal_index["*"]
+    for k in range(50):
+        ekf.process(RangeEvent(0.05 * (k + 1), "A", 5.5 + 0.01 * (k % 3)))
+    assert ekf.x[i] == 1.0 and ekf.P[i, i] == 0.0
+    assert ekf.P[i + 1, i + 1] > 0.0
+    ekf.process(OdometryEvent(3.0, 0.0, 0.0))
+    assert ekf.P[i, i] == pytest.approx(EKFConfig().scale_sigma0 ** 2)
+    ekf.process(RangeEvent(3.05, "A", 5.5))
+    held = _known_ekf(scale_needs_odometry=False)
+    assert held.P[held.cal_index["*"], held.cal_index["*"]] > 0.0
