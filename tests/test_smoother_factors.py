@@ -118,3 +118,10 @@ def test_calibration_step_recovers_scale_and_offset_and_downweights_outliers():
     assert covs[0].shape == (2, 2) and np.all(np.linalg.eigvalsh(covs[0]) > 0)
     w = robust_weights(np.array([0.5, 1.345, 10.0]), "huber", 1.345)
     np.testing.assert_allclose(w, [1.0, 1.0, 0.1345])
+
+
+def test_adjoint_inverse_is_the_adjoint_of_the_inverse():
+    from rosam.smoother.motion import adjoint_inverse
+    for _ in range(5):
+        p = RNG.uniform(-3, 3, size=3)
+        np.testing.assert_allclose(adjoint_inverse(p), adjoint(inverse(p)), atol=1e-12)

@@ -49,9 +49,11 @@ class SmootherConfig:
     anchor_init_sigma_floor: float = 0.5
     # iSAM2
     relinearize_threshold: float = 0.05
-    # Relinearisation checked every 10th update: cheaper, and measured no worse (Plaza1
-    # online/final 0.384/0.295 m at 1 -> 0.365/0.277 at 10; Plaza2 0.432/0.237 -> 0.424/0.236).
-    relinearize_skip: int = 10
+    # Relinearisation checked at every update. Every 10th is ~10-30 % cheaper and gives a
+    # slightly better trajectory on Plaza (online/final 0.365/0.277 m vs 0.384/0.295), but
+    # worse online anchors (Plaza1 worst 0.82 m vs 0.46 m before refine; sim:nlos seed 7
+    # 0.18 vs 0.08 m): the map matters live, where there is no refine.
+    relinearize_skip: int = 1
     # The online estimate's covariance: the latest keyframe's marginal, recomputed every
     # cov_every updates and grown by the odometry since in between (keeps estimate() cheap).
     cov_every: int = 10

@@ -36,6 +36,14 @@ def adjoint(p) -> np.ndarray:
     return np.array([[c, -s, p[1]], [s, c, -p[0]], [0.0, 0.0, 1.0]])
 
 
+def adjoint_inverse(p) -> np.ndarray:
+    """adjoint(inverse(p)) in one go (runs after every odometry event)."""
+    c, s = math.cos(p[2]), math.sin(p[2])
+    x, y = p[0], p[1]
+    # inverse(p) = (-c x - s y, s x - c y, -theta)
+    return np.array([[c, s, s * x - c * y], [-s, c, c * x + s * y], [0.0, 0.0, 1.0]])
+
+
 def odometry_step(distance: float, dheading: float) -> np.ndarray:
     """The relative pose of one odometry increment (heading at mid-interval, like
     rosam.deadreckoning.integrate_odometry)."""
@@ -74,7 +82,7 @@ class Increment:
 
     def add(self, step: np.ndarray, step_cov: np.ndarray) -> None:
         # T = A * B: Sigma_T = Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B (right perturbations).
-        J = adjoint(inverse(step))
+        J = adjoint_inverse(step)
         self.cov = J @ self.cov @ J.T + step_cov
         self.pose = compose(self.pose, step)
         self.distance += math.hypot(step[0], step[1])

@@ -44,8 +44,8 @@ from .anchor_init import AnchorInitializer
 from .config import SmootherConfig
 from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
-from .motion import (Increment, MotionNoise, adjoint, between_many, compose, compose_many,
-                     interpolate_relative, inverse, odometry_step)
+from .motion import (Increment, MotionNoise, adjoint_inverse, between_many, compose, compose_many,
+                     interpolate_relative, odometry_step)
 from .refine import RangeArrays, alternating_refine
 from .rows import Rows
 
@@ -169,9 +169,9 @@ class Smoother:
         if not self._kf_pose:
             return None
         pose = compose(self._kf_pose[-1], self._inc.pose)
-        if not np.all(np.isfinite(pose)):
+        if not (math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2])):
             return None
-        J = adjoint(inverse(self._inc.pose))
+        J = adjoint_inverse(self._inc.pose)
         base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
         cov = J @ base @ J.T + self._inc.cov
         return Estimate(t=float(self._t_last), pose=pose, cov=cov, anchors=self._anchors_out,
@@ -513,7 +513,7 @@ class Smoother:
         # Predicted covariance of the new keyframe; a real marginal replaces it every
         # cov_every updates (estimate() stays cheap).
         base = self._kf_cov if self._kf_cov is not None else self._startup_cov()
-        J = adjoint(inverse(rel))
+        J = adjoint_inverse(rel)
         self._kf_cov = J @ base @ J.T + cov
         if self._phase == "startup":
             self._startup_m += self._inc.distance
@@ -750,7 +750,7 @@ class Smoother:
         calib = {ck: values.atVector(ck) for ck in self._calib if values.exists(ck)}
         flat = [v for p in poses.values() for v in p] + [float(v) for a in anchors.values() for v in a] \
             + [float(v) for c in calib.values() for v in c]
-        if not all(math.isfinite(v) for v in flat) or (block is not None and not np.all(np.isfinite(block))):
+        if not all(math.isfinite(v) for v in flat) or (block is not None and not np.isfinite(block).all()):
             return False
         if block is not None:
             self._kf_pose.array()[kf_indices.start:kf_indices.stop] = block
