@@ -392,12 +392,12 @@ class Smoother:
         for ev in held:
             self.process(ev)
 
-    def _find_heading(self) -> None:
+    def _find_heading(self, final: bool = True) -> None:
         """The start-up window was dead-reckoned with heading 0 from the fixed position: the
         heading that best explains its ranges to known anchors (a robust grid search, then
         finer), applied as a rotation of the window about the start."""
         known = [r for r in self._ranges if r.anchor in self._known]
-        self._heading_known = True
+        self._heading_known = final
         if len(known) < 3:
             return
         P = self._kf_pose.array()
@@ -661,7 +661,11 @@ class Smoother:
             return
         if not self._heading_known and not self._range_only:
             if self._startup_m < self.cfg.start_heading_after_m and not force:
-                return  # the heading is not observable before the robot has moved
+                # Not yet enough motion to trust the heading; a provisional one from the
+                # first half metre keeps the online estimate headed the right way meanwhile.
+                if self._startup_m >= 0.5:
+                    self._find_heading(final=False)
+                return
             self._find_heading()
         # Buffered ranges of the initialised anchors join the batch.
         for a in list(self._anchor_index):
