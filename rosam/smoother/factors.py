@@ -8,10 +8,11 @@ exact and its uncertainty folded into the range noise).
 Why a CustomFactor: gtsam's native RangeFactorWithTransformBias2D models z = |.| + b (an
 offset key, no scale), so a scale needs either this Python factor or pre-scaling the ranges
 by a scale estimated outside the graph (re-linearised by hand, biased while it converges).
-Measured on this machine (scripts/bench_smoother.py --factor-cost): about 11 us per
-linearisation for this factor against 0.4-0.9 us native; iSAM2 only re-linearises the few
-range factors in the window whose variables moved, so the per-update price is tens of
-microseconds, small beside the solver's own cost, and the model stays exact.
+Measured on this machine (scripts/bench_smoother.py factor): about 8 us per linearisation
+for this factor against 0.4-0.9 us native; iSAM2 only re-linearises the few range factors in
+the window whose variables moved, so the per-update price is tens of microseconds, and the
+model stays exact online. The final batch, which would evaluate every factor at every
+iteration, uses native factors instead (refine.py).
 """
 from __future__ import annotations
 
