@@ -428,6 +428,8 @@ class Smoother:
             if a not in self._known:
                 self._anchor_xy[a] = s0 + Rm @ (self._anchor_xy[a] - s0)
                 self._anchor_first[a] = self._anchor_xy[a].copy()
+                if a in self._anchor_cov:
+                    self._anchor_cov[a] = Rm @ self._anchor_cov[a] @ Rm.T
         if hasattr(self._init, "transform_positions"):
             self._init.transform_positions(lambda xy: s0 + (xy - s0) @ Rm.T)
         self.stats.extra["start_heading"] = float(self._start[2])
