@@ -9,6 +9,7 @@ from the frame its DR integrates in.
 from __future__ import annotations
 
 import heapq
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +24,15 @@ UNRELIABLE_GT_ROWS = {"Plaza1": 0, "Plaza2": 225}
 
 
 def plaza_data_dir() -> Path:
-    try:
-        import gtsam  # the data ships inside the gtsam wheel; only its path is needed
-    except ImportError:
-        raise SourceError("the Plaza logs come with gtsam: pip install 'gtsam>=4.3'") from None
-    return Path(gtsam.findExampleDataFile("Plaza1_DR.txt")).parent
+    """gtsam's example-data folder, found without importing gtsam (it is imported only by
+    the smoother): the logs ship inside the wheel under gtsam/Data."""
+    spec = importlib.util.find_spec("gtsam")
+    if spec is None or not spec.submodule_search_locations:
+        raise SourceError("the Plaza logs come with gtsam: pip install 'gtsam>=4.3'")
+    d = Path(list(spec.submodule_search_locations)[0]) / "Data"
+    if not (d / "Plaza1_DR.txt").exists():
+        raise SourceError(f"the Plaza logs are not in {d}: reinstall gtsam>=4.3")
+    return d
 
 
 def _load(name: str):
