@@ -249,3 +249,17 @@ def test_no_fix_in_time_starts_at_the_anchors_centroid_and_never_raises():
     feed(sm, only_two)
     assert sm.stats.extra["start_fix"] is None
     assert len(sm.final_trajectory()) > 0 and np.all(np.isfinite(sm.final_trajectory().poses))
+
+
+def test_straight_start_far_from_anchors_holds_the_calibration_until_the_path_bends():
+    # Sweep F1: the robot starts driving straight along the edge of an 80 m field, 80 m from
+    # two anchors; with the range scale and offset free from the start, the window drifted
+    # into a scaled/offset basin (online ATE 62 m, anchors 26 m off, offset +30 m).
+    src = open_source("sim:loop?seed=2&field_size=80&speed=1.5&duration_s=300", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    m = run_metrics(run_estimators(src, {"rosam": sm}, refine=False))["estimators"]["rosam"]
+    assert sm.stats.extra["calibration_held_at_startup"] is True
+    assert "calibration_released_at_s" in sm.stats.extra  # freed once the path turned
+    assert m["ate_online_m"] < 0.5
+    assert m["anchor_rmse_m"] < 0.3
+    assert abs(m["calibration"]["scale"] - 1.0) < 0.02

@@ -42,6 +42,17 @@ class SmootherConfig:
     per_anchor_calibration: bool = False
     scale_prior_sigma: float = 0.2
     offset_prior_sigma: float = 1.0
+    # Hold the calibration at its prior mean (sigma calib_hold_sigma) while the driven path is
+    # nearly straight (path straightness sqrt(lambda_min / lambda_max) of the keyframe
+    # positions below calib_free_straightness): along a line, scale and offset trade off
+    # against the anchors' distances (far anchors see almost the same range curve for a
+    # scaled map), and the weak priors let the window drift into a wrong basin. Released
+    # (the hold factor removed) once the path has bent. 0 disables the hold. Measured
+    # start-up straightness: sweep F1 (80 m field, straight edge) 0.04 (held: online ATE
+    # 62 m -> 0.14 m); sim:bias 0.14 and sim:loop 0.12, whose calibration the start-up
+    # batch does fix (holding it there cost sim:bias 0.03 -> 0.085 m online), Plaza more.
+    calib_free_straightness: float = 0.1
+    calib_hold_sigma: float = 1e-3
     # Anchor initialisation from data (robust multilateration over dead-reckoned poses).
     init_min_ranges: int = 12
     init_min_anchors: int = 3  # start the incremental phase once this many are initialised

@@ -40,7 +40,7 @@ from rosam.core.trilateration import StartFinder
 from rosam.core.trajectory import Trajectory
 
 from . import factors as F
-from .anchor_init import AnchorInitializer
+from .anchor_init import AnchorInitializer, path_axis
 from .config import SmootherConfig
 from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
@@ -142,6 +142,11 @@ class Smoother:
         self._startup_m = 0.0  # distance driven during start-up
         self._good_ranges = 0  # self._n_ranges at the last successful update
         self._refine_only: list[RangeRecord] = []  # buffered ranges on keyframes already marginalised
+        # Calibration held at its prior mean while the path is nearly straight (see config);
+        # the hold factors' slots in the incremental solver, removed on release.
+        self._calib_held = False
+        self._hold_idx: list[int] = []
+        self._remove_next: list[int] = []
 
     # ------------------------------------------------------------------ protocol
     def process(self, event: Event) -> None:
@@ -300,7 +305,8 @@ class Smoother:
         calib0 = np.array([self._calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
         result, graph, calib, covs, n_outer = alternating_refine(
             g, v, R, calib0, read_state, self._noise, cfg.robust_kernel, cfg.robust_k,
-            np.array([1.0, 0.0]), self._calib_prior_cov(), calibrate=cfg.calibrate,
+            np.array([1.0, 0.0]), self._hold_cov() if self._calib_held else self._calib_prior_cov(),
+            calibrate=cfg.calibrate and not self._calib_held,
             max_outer=cfg.refine_max_outer, max_iterations=cfg.refine_max_iterations)
         self.stats.extra["refine_outer_iterations"] = n_outer
         if not (np.all(np.isfinite(calib)) and np.all(calib[:, 0] > 0)):
@@ -674,6 +680,8 @@ class Smoother:
             for rec in self._buffer.pop(a, []):
                 self._ranges.append(rec)
                 self.stats.ranges_used += 1
+        self._calib_held = not self._calib_observable()
+        self.stats.extra["calibration_held_at_startup"] = self._calib_held
         graph, values = self._full_graph()
         try:
             result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
@@ -697,6 +705,7 @@ class Smoother:
         self._isam = self._make_smoother()
         try:
             self._solver_update(graph, values, stamps)
+            self._note_hold_slots(len(self._calib) if self._calib_held else 0)
             self._read_estimate()
             self._good_ranges = self._n_ranges
         except SOLVER_ERRORS as e:
@@ -722,7 +731,33 @@ class Smoother:
             g.add(F.calib_prior(ck, np.array([1.0, 0.0]), self._calib_prior_cov()))
         for rec in self._ranges + self._refine_only:
             g.add(range_factor(rec, self._anchor_index[rec.anchor], self._calib_key(rec.anchor), self._noise))
+        self._add_hold(g)  # last: the incremental solver's slots of these are the last ones
         return g, self._current_values(range(len(self._kf_pose)))
+
+    # ------------------------------------------------------------------ calibration hold
+    def _path_straightness(self) -> float:
+        P = self._kf_pose.array()[:, :2]
+        return path_axis(P)[2] if len(P) >= 3 else 0.0
+
+    def _calib_observable(self) -> bool:
+        thr = self.cfg.calib_free_straightness
+        return not (self.cfg.calibrate and thr > 0) or self._path_straightness() >= thr
+
+    def _hold_cov(self) -> np.ndarray:
+        return np.eye(2) * self.cfg.calib_hold_sigma ** 2
+
+    def _add_hold(self, g) -> int:
+        """Hold factors (one per calibration variable) appended to ``g`` while held."""
+        if not self._calib_held:
+            return 0
+        for ck in self._calib:
+            g.add(F.calib_prior(ck, np.array([1.0, 0.0]), self._hold_cov()))
+        return len(self._calib)
+
+    def _note_hold_slots(self, n_hold: int) -> None:
+        if n_hold:
+            idx = list(self._isam.getISAM2Result().getNewFactorsIndices())
+            self._hold_idx = [int(i) for i in idx[-n_hold:]]
 
     def _current_values(self, kf_indices) -> gtsam.Values:
         v = gtsam.Values()
@@ -784,7 +819,11 @@ class Smoother:
 
     def _solver_update(self, graph, values, stamps) -> None:
         """The one call into the incremental solver (a seam for failure-injection tests)."""
-        self._isam.update(graph, values, stamps)
+        remove, self._remove_next = self._remove_next, []
+        if remove:
+            self._isam.update(graph, values, stamps, remove)
+        else:
+            self._isam.update(graph, values, stamps)
 
     def _update(self) -> None:
         batch, self._new = self._new, self._fresh_batch()
@@ -797,8 +836,15 @@ class Smoother:
         if self._isam is None:
             self._recover()
             return
+        release = (self._calib_held and self.stats.extra["updates"] % max(self.cfg.cov_every, 1) == 0
+                   and self._calib_observable())
+        if release:  # the path has bent: the calibration is free from here on
+            self._remove_next = list(self._hold_idx)
         try:
             self._solver_update(batch["graph"], batch["values"], stamps)
+            if release:
+                self._calib_held, self._hold_idx = False, []
+                self.stats.extra["calibration_released_at_s"] = float(t_now - self._kf_t[0])
             self._read_estimate()
             self._good_ranges = self._n_ranges
         except SOLVER_ERRORS as e:
@@ -862,7 +908,8 @@ class Smoother:
             for a, j in self._anchor_index.items():
                 g.add(F.anchor_prior(L(j), self._anchor_xy[a], self._anchor_cov.get(a, np.eye(2)) + np.eye(2) * 1e-4))
             for ck in self._calib:
-                g.add(F.calib_prior(ck, self._calib[ck], self._calib_cov.get(ck, self._calib_prior_cov())))
+                g.add(F.calib_prior(ck, self._calib[ck], self._calib_prior_cov() if self._calib_held
+                                    else self._calib_cov.get(ck, self._calib_prior_cov())))
             if attempt < 2:
                 for rec in self._win_betweens:
                     if rec.i >= lo_try:
@@ -877,9 +924,12 @@ class Smoother:
             stamps = {X(i): self._kf_t[i] for i in range(lo_try, n)}
             for k in values.keys():
                 stamps.setdefault(k, t_now)
+            n_hold = self._add_hold(g)
+            self._remove_next = []
             self._isam = self._make_smoother()
             try:
                 self._solver_update(g, values, stamps)
+                self._note_hold_slots(n_hold)
                 self._window_lo = lo_try
                 self._read_estimate()
                 self._good_ranges = self._n_ranges
