@@ -263,3 +263,40 @@ def test_straight_start_far_from_anchors_holds_the_calibration_until_the_path_be
     assert m["ate_online_m"] < 0.5
     assert m["anchor_rmse_m"] < 0.3
     assert abs(m["calibration"]["scale"] - 1.0) < 0.02
+
+
+def test_refine_stops_at_its_time_budget_and_never_raises_the_cost():
+    events, truth = circle_events(duration=60.0)
+    sm = Smoother(SmootherConfig(range_sigma=0.1, refine_max_s=1e-9),
+                  EstimatorContext(start_pose=tuple(truth[0, 1:]), finite=True))
+    feed(sm, events)
+    tr = sm.refine()
+    assert sm.stats.extra["refine_timed_out"] is True
+    e0, e1 = sm.stats.extra["refine_cost"]
+    assert e1 <= e0
+    assert np.all(np.isfinite(tr.poses)) and position_rmse(tr, truth) < 0.3
+
+
+def test_refine_keeps_the_smoothers_estimate_when_the_batch_is_worse(monkeypatch):
+    import rosam.smoother.smoother as S
+
+    events, truth = circle_events(duration=60.0)
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:]), finite=True))
+    feed(sm, events)
+    before = sm.final_trajectory().poses.copy()
+    anchors = {a: e.xy.copy() for a, e in sm.estimate().anchors.items()}
+    real = S.alternating_refine
+
+    def worse(base_graph, values, *args, **kw):  # a batch that lands in a worse place
+        out = real(base_graph, values, *args, **kw)
+        v = S.gtsam.Values(out[0])
+        for j in range(len(anchors)):
+            v.update(S.L(j), v.atPoint2(S.L(j)) + np.array([5.0, -3.0]))
+        return (v,) + tuple(out[1:])
+
+    monkeypatch.setattr(S, "alternating_refine", worse)
+    tr = sm.refine()
+    assert "kept the smoother's estimate" in sm.stats.extra["refine"]
+    np.testing.assert_allclose(tr.poses, before)
+    for a, e in sm.estimate().anchors.items():
+        np.testing.assert_allclose(e.xy, anchors[a])

@@ -78,3 +78,7 @@ class SmootherConfig:
     refine_method: str = "alternating"
     refine_max_outer: int = 12
     refine_max_iterations: int = 100
+    # Wall-time budget of refine() (seconds; <= 0: none). At the limit it stops and keeps the
+    # best estimate so far; and a batch whose robust cost is not below the smoother's own is
+    # never adopted (a bad start can lead LM into a worse basin of the same cost).
+    refine_max_s: float = 30.0

@@ -7,6 +7,7 @@ whole log in one batch. Key naming: x<i> keyframe poses, l<j> anchors, c<j> cali
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import gtsam
@@ -72,9 +73,24 @@ def between(rec: BetweenRecord):
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                        max_iterations: int = 100) -> gtsam.Values:
+                        max_iterations: int = 100, deadline: float | None = None) -> gtsam.Values:
+    """Batch LM. With ``deadline`` (a time.monotonic() instant) the iterations are driven
+    from here and stop at it, returning the values reached so far: LM never increases the
+    error, so an early stop is never worse than ``initial``. (gtsam's optimize() has no
+    wall-time limit; from a bad start on a long log one iteration can take seconds.)"""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(1e-6)
     params.setAbsoluteErrorTol(1e-6)
-    return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    if deadline is None:
+        return opt.optimize()
+    prev = opt.error()
+    upper = params.getlambdaUpperBound()
+    while opt.iterations() < max_iterations and time.monotonic() < deadline:
+        opt.iterate()
+        cur = opt.error()
+        if gtsam.checkConvergence(params, prev, cur) or opt.lambda_() >= upper:
+            break
+        prev = cur
+    return opt.values()

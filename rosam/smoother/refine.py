@@ -15,6 +15,7 @@ ATE, anchors and calibration (to 1e-4) as the joint CustomFactor solve's ~14 s.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import gtsam
@@ -87,7 +88,8 @@ def bias_key(m: int) -> int:
 def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, R: RangeArrays,
                        calib: np.ndarray, read_state, noise, kernel: str, k: float,
                        prior_mean: np.ndarray, prior_cov: np.ndarray, calibrate: bool = True,
-                       max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5):
+                       max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5,
+                       deadline: float | None = None):
     """Solve the batch by alternation. ``base_graph``: every factor but the ranges (no
     calibration variables); ``values``: poses and anchors; ``read_state(values)`` -> (poses
     (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
@@ -97,7 +99,8 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
     RangeFactorWithTransformBias2D and b / s a variable; only the scale is held per solve
     (odometry fixes the metric scale, so it couples weakly), and (s, b) are then re-fitted
     jointly in closed form. Returns (values (with the bias keys), graph of the last solve,
-    calibration (M, 2), calibration covariances, outer iterations)."""
+    calibration (M, 2), calibration covariances, outer iterations). ``deadline``
+    (time.monotonic()) stops the alternation and the LM inside it when reached."""
     covs = [prior_cov.copy() for _ in range(len(calib))]
     graph = base_graph
     n_outer = 0
@@ -120,7 +123,7 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
             graph.add(gtsam.RangeFactorWithTransformBias2D(
                 int(R.pose_key[i]), int(R.anchor_key[i]), bias_key(int(R.calib[i])), float(zc[i]),
                 noise(float(sc[i])), gtsam.Pose2(float(R.offset[i, 0]), float(R.offset[i, 1]), 0.0)))
-        values = levenberg_marquardt(graph, v, max_iterations)
+        values = levenberg_marquardt(graph, v, max_iterations, deadline)
         for m in range(M):
             calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
         if not calibrate:
@@ -130,6 +133,6 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
         change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
         calib = new
-        if change < tol:
+        if change < tol or (deadline is not None and time.monotonic() >= deadline):
             break
     return values, graph, calib, covs, n_outer

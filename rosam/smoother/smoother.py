@@ -27,6 +27,7 @@ offset (the partial odometry), its uncertainty folded into the range sigma.
 from __future__ import annotations
 
 import math
+import time
 from array import array
 from collections import deque
 
@@ -231,7 +232,9 @@ class Smoother:
         """One batch Levenberg-Marquardt over every factor of the log, from the smoother's
         estimate. Updates keyframes, anchors and calibration (kept only if finite). Without
         history (keep_history off, or an infinite source) there is nothing to solve: the
-        smoother's final trajectory is returned as is."""
+        smoother's final trajectory is returned as is. Bounded by ``refine_max_s`` (the best
+        estimate so far is kept at the limit); a batch whose robust cost is not below the
+        smoother's own estimate's is not adopted, so refine never makes the estimate worse."""
         if not self._history:
             self.stats.extra["refine"] = "skipped: no history kept"
             return self.final_trajectory()
@@ -248,8 +251,8 @@ class Smoother:
         range per iteration); kept to check the alternating solve against."""
         try:
             graph, values = self._full_graph()
-            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
-            if self._adopt(result, range(len(self._kf_pose))):
+            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations, self._refine_deadline())
+            if self._cost_improved(graph, values, result) and self._adopt(result, range(len(self._kf_pose))):
                 try:
                     marg = gtsam.Marginals(graph, result)
                     for a, j in self._anchor_index.items():
@@ -263,6 +266,19 @@ class Smoother:
         except SOLVER_ERRORS as e:
             self._internal_error(e)
         return self.final_trajectory()
+
+    def _refine_deadline(self) -> float | None:
+        m = self.cfg.refine_max_s
+        return time.monotonic() + m if m and m > 0 and math.isfinite(m) else None
+
+    def _cost_improved(self, graph, before: gtsam.Values, after: gtsam.Values) -> bool:
+        """The one joint robust cost (every factor, calibrated ranges) went down."""
+        e0, e1 = graph.error(before), graph.error(after)
+        self.stats.extra["refine_cost"] = [float(e0), float(e1)]
+        if math.isfinite(e1) and e1 <= e0:
+            return True
+        self.stats.extra["refine"] = f"kept the smoother's estimate: batch cost {e0:.6g} -> {e1:.6g}"
+        return False
 
     def _refine_alternating(self) -> None:
         """Native range factors on ranges corrected by the current calibration, alternated
@@ -303,17 +319,21 @@ class Smoother:
             return P, A
 
         calib0 = np.array([self._calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
+        deadline = self._refine_deadline()
+        full, before = self._full_graph()  # the joint cost, to check the result against
         result, graph, calib, covs, n_outer = alternating_refine(
             g, v, R, calib0, read_state, self._noise, cfg.robust_kernel, cfg.robust_k,
             np.array([1.0, 0.0]), self._hold_cov() if self._calib_held else self._calib_prior_cov(),
             calibrate=cfg.calibrate and not self._calib_held,
-            max_outer=cfg.refine_max_outer, max_iterations=cfg.refine_max_iterations)
+            max_outer=cfg.refine_max_outer, max_iterations=cfg.refine_max_iterations, deadline=deadline)
         self.stats.extra["refine_outer_iterations"] = n_outer
+        if deadline is not None and time.monotonic() >= deadline:
+            self.stats.extra["refine_timed_out"] = True
         if not (np.all(np.isfinite(calib)) and np.all(calib[:, 0] > 0)):
             return
         for ck, c in zip(ckeys, calib):
             result.insert(ck, np.asarray(c, dtype=float))
-        if not self._adopt(result, range(n_kf)):
+        if not self._cost_improved(full, before, result) or not self._adopt(result, range(n_kf)):
             return
         for ck, cc in zip(ckeys, covs):
             self._calib_cov[ck] = cc
