@@ -112,6 +112,17 @@ def fit_anchor(points, ranges, scale: float = 1.0, offset: float = 0.0, sigma_fl
     # every candidate is scored on the same scale.
     a, _, _ = refine(seeds[0], points, dist, sigma=max(dist.max(), 1.0))
     sigma = max(MAD_TO_SIGMA * float(np.median(np.abs(_residuals(a, points, dist)))), sigma_floor)
+    # The first pass weighs every range, so one-sided outliers (NLOS: ranges only longer)
+    # drag it off and inflate the scale, letting them stay inliers. Re-estimate the scale
+    # and refit while the scale still shrinks clearly (> 20 %: the pass was outlier-bound);
+    # measured: 20 % NLOS of +1..10 m put a surveyed anchor 3.6 m off with sigma 0.3 m after
+    # one pass. Ordinary noise stops at once (Plaza unchanged).
+    for _ in range(4):
+        a, _, _ = refine(a, points, dist, sigma)
+        new = max(MAD_TO_SIGMA * float(np.median(np.abs(_residuals(a, points, dist)))), sigma_floor)
+        if new >= 0.8 * sigma:
+            break
+        sigma = new
     candidates = []
     for s in seeds + [_mirror(a, points)]:
         ac, JtJ, inl = refine(s, points, dist, sigma)

@@ -194,6 +194,22 @@ def test_survey_waits_on_a_straight_path_and_fits_once_the_path_turns():
     assert np.sqrt(np.max(np.linalg.eigvalsh(fit.cov))) < 0.1
 
 
+def test_survey_fit_resists_heavy_one_sided_nlos():
+    # 20 % of the ranges 1-10 m too long (NLOS only lengthens): a one-pass robust fit was
+    # dragged metres off with a small sigma; the refit with a re-estimated scale is not.
+    rng = np.random.default_rng(11)
+    anchor = np.array([2.0, 7.0])
+    s = np.linspace(0, 1.5 * np.pi, 300)
+    pts = np.column_stack([5 + 4 * np.cos(s), 5 + 4 * np.sin(s)])
+    r = np.linalg.norm(pts - anchor, axis=1) + rng.normal(0, 0.08, len(s))
+    bad = rng.random(len(s)) < 0.2
+    r[bad] += rng.uniform(1.0, 10.0, bad.sum())
+    fit = fit_anchor(pts, r)
+    err = np.linalg.norm(fit.xy - anchor)
+    assert err < 0.1
+    assert fit.sigma < 0.15  # the scale is the inliers', not the outliers'
+
+
 def test_odometry_noise_grows_with_distance_not_with_the_odometry_rate():
     # Per-distance/turn model only: the same straight 2 m drive at 5 Hz and at 50 Hz must end
     # with the same covariance; along-track variance = sigma_d^2 * 2 m.
