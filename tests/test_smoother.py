@@ -300,3 +300,15 @@ def test_refine_keeps_the_smoothers_estimate_when_the_batch_is_worse(monkeypatch
     np.testing.assert_allclose(tr.poses, before)
     for a, e in sm.estimate().anchors.items():
         np.testing.assert_allclose(e.xy, anchors[a])
+
+
+def test_large_range_offset_is_fitted_with_the_right_sign():
+    # Sweep F2: anchors multilaterated on uncorrected ranges (+0.5 m offset, 7 % long) led
+    # the start-up batch to a neighbouring basin: scale 0.99, offset -0.51, anchors 3.5 m off.
+    src = open_source("sim:loop?seed=1&range_scale=1.07&range_offset=0.5", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    m = run_metrics(run_estimators(src, {"rosam": sm}, refine=False))["estimators"]["rosam"]
+    assert m["calibration"]["scale"] == pytest.approx(1.07, abs=0.01)
+    assert m["calibration"]["offset_m"] == pytest.approx(0.5, abs=0.1)
+    assert m["anchor_rmse_m"] < 0.2
+    assert m["ate_final_m"] < 0.1

@@ -53,6 +53,10 @@ class SmootherConfig:
     # batch does fix (holding it there cost sim:bias 0.03 -> 0.085 m online), Plaza more.
     calib_free_straightness: float = 0.1
     calib_hold_sigma: float = 1e-3
+    # The start-up batch is also started from anchors multilaterated on ranges corrected by
+    # these range offsets (in offset_prior_sigma units); the lowest robust cost wins (the
+    # initialiser's uncorrected fit can lead to a neighbouring basin: sweep F2).
+    startup_offset_starts: tuple = (-1.0, 1.0)
     # Anchor initialisation from data (robust multilateration over dead-reckoned poses).
     init_min_ranges: int = 12
     init_min_anchors: int = 3  # start the incremental phase once this many are initialised

@@ -41,7 +41,7 @@ from rosam.core.trilateration import StartFinder
 from rosam.core.trajectory import Trajectory
 
 from . import factors as F
-from .anchor_init import AnchorInitializer, path_axis
+from .anchor_init import AnchorInitializer, multilaterate, path_axis
 from .config import SmootherConfig
 from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
@@ -704,8 +704,7 @@ class Smoother:
         self.stats.extra["calibration_held_at_startup"] = self._calib_held
         graph, values = self._full_graph()
         try:
-            result = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
-            self._adopt(result, range(len(self._kf_pose)))
+            self._adopt(self._startup_batch(graph, values), range(len(self._kf_pose)))
         except SOLVER_ERRORS as e:
             self._internal_error(e)
         self._phase = "incremental"
@@ -736,6 +735,42 @@ class Smoother:
         cal = self._calib.get(C(0))
         if cal is not None and hasattr(self._init, "set_calibration"):
             self._init.set_calibration(float(cal[0]), float(cal[1]))
+
+    def _startup_batch(self, graph, values) -> gtsam.Values:
+        """The start-up batch, from the initialiser's anchors and, with the range offset
+        free, also from anchors multilaterated on ranges corrected by other offsets
+        (``startup_offset_starts`` prior sigmas): the initialiser fits uncorrected ranges,
+        and an offset of a few tenths of a metre pushes every anchor out (or in) so far that
+        the batch settles in a neighbouring basin (wrong-signed offset, scale < 1, anchors
+        metres off: sweep F2). The lowest joint robust cost wins; no ground truth involved."""
+        best = levenberg_marquardt(graph, values, self.cfg.refine_max_iterations)
+        best_cost = graph.error(best)
+        unknown = [a for a in self._anchor_index if a not in self._known]
+        if not (self.cfg.calibrate and not self._calib_held and unknown and self._calib):
+            return best
+        tried = []
+        for f in self.cfg.startup_offset_starts:
+            b0 = float(f) * self.cfg.offset_prior_sigma
+            v = gtsam.Values(values)
+            for a in unknown:
+                _, xy, r = self._init.batch(a)
+                hyps = multilaterate(xy, np.maximum(r - b0, 0.0), self.cfg.range_sigma) if len(r) else []
+                if not hyps:
+                    break
+                v.update(L(self._anchor_index[a]), np.asarray(hyps[0].xy, dtype=float))
+            else:
+                for ck in self._calib:
+                    v.update(ck, np.array([1.0, b0]))
+                try:
+                    res = levenberg_marquardt(graph, v, self.cfg.refine_max_iterations)
+                except SOLVER_ERRORS:
+                    continue
+                cost = graph.error(res)
+                tried.append((b0, float(cost)))
+                if math.isfinite(cost) and cost < best_cost * (1.0 - 1e-6):  # not a rounding tie
+                    best, best_cost = res, cost
+        self.stats.extra["startup_offset_starts"] = tried
+        return best
 
     def _full_graph(self, first: int = 0):
         """Every recorded factor (from keyframe ``first`` on) and the current values."""
