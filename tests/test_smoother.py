@@ -312,3 +312,36 @@ def test_large_range_offset_is_fitted_with_the_right_sign():
     assert m["calibration"]["offset_m"] == pytest.approx(0.5, abs=0.1)
     assert m["anchor_rmse_m"] < 0.2
     assert m["ate_final_m"] < 0.1
+
+
+def test_a_wrongly_initialised_anchor_is_detected_and_reinitialised(monkeypatch):
+    import dataclasses
+
+    from rosam.metrics import align_rigid_2d
+    from rosam.smoother.anchor_init import AnchorInitializer
+
+    real = AnchorInitializer.try_initialize
+
+    def wrong(self, anchor, allow_ambiguous=False):
+        # Anchor c joins late (in the incremental phase) 10 m from where it is, as a wrong
+        # basin of a nearly straight start would put it.
+        res = real(self, anchor, allow_ambiguous)
+        if res is None or anchor != "c":
+            return res
+        if len(self._tracks["c"].r) < 120:
+            return None
+        return dataclasses.replace(res, xy=np.array([18.0, 4.0]))
+
+    monkeypatch.setattr(AnchorInitializer, "try_initialize", wrong)
+    events, truth = circle_events(duration=120.0)
+    sm = Smoother(SmootherConfig(range_sigma=0.1), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+    feed(sm, events)
+    assert sm.stats.extra.get("anchors_reinitialised", 0) >= 1
+    assert sm.stats.solver_recoveries == 0
+    ids = sorted(ANCHORS)
+    est = np.array([sm.estimate().anchors[a].xy for a in ids])
+    ref = np.array([ANCHORS[a] for a in ids])
+    err = np.linalg.norm(align_rigid_2d(est, ref).apply(est) - ref, axis=1)
+    assert err.max() < 0.4  # without the re-check: c 8 m off, the others up to 3.8 m
+
+    monkeypatch.setattr(AnchorInitializer, "try_initialize", real)

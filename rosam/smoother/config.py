@@ -62,6 +62,16 @@ class SmootherConfig:
     init_min_anchors: int = 3  # start the incremental phase once this many are initialised
     init_max_wait_s: float = 60.0  # ... or after this long with at least one
     anchor_init_sigma_floor: float = 0.5
+    # Re-check of an initialised anchor: when at least recheck_reject_fraction of its last
+    # recheck_window ranges were gated out, a fresh multilateration over the smoothed path
+    # (its latest recheck_evidence ranges) is compared with it; it moves there only when most
+    # of those ranges miss it (NLOS outliers never make most miss), the fresh fit is well
+    # fixed, and beats it by the likelihood-ratio margin recheck_chi2.
+    anchor_recheck: bool = True
+    recheck_window: int = 20
+    recheck_evidence: int = 150  # the anchor's latest ranges the fresh fit is made on
+    recheck_reject_fraction: float = 0.5
+    recheck_chi2: float = 12.0
     # iSAM2
     relinearize_threshold: float = 0.05
     # Relinearisation checked at every update. Every 10th is ~10-30 % cheaper and gives a

@@ -41,7 +41,7 @@ from rosam.core.trilateration import StartFinder
 from rosam.core.trajectory import Trajectory
 
 from . import factors as F
-from .anchor_init import AnchorInitializer, multilaterate, path_axis
+from .anchor_init import AnchorInitializer, multilaterate, path_axis, robust_cost
 from .config import SmootherConfig
 from .graph import (BetweenRecord, C, L, NoiseCache, RangeRecord, X, between,
                     levenberg_marquardt, range_factor)
@@ -117,6 +117,10 @@ class Smoother:
         self._anchor_since: dict[str, float] = {}
         self._anchor_prior: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._rejects_in_row: dict[str, int] = {}
+        # Each anchor's latest ranges and whether the gate took them: a persistently rejected
+        # anchor is re-tested against a fresh multilateration over the smoothed path.
+        self._recent: dict[str, deque] = {}
+        self._evidence: dict[str, deque] = {}  # the longer stretch the re-fit is made on
         self._calib: dict[int, np.ndarray] = {}
         self._calib_out: RangeCalibration | None = None
         self._calib_cov: dict[int, np.ndarray] = {}
@@ -576,7 +580,10 @@ class Smoother:
             self._ranges.append(rec)
             self.stats.ranges_used += 1
             return
-        if not self._gate(rec):
+        ok = self._gate(rec)
+        if self.cfg.anchor_recheck and ev.anchor not in self._known:
+            self._watch(rec, ok)
+        if not ok:
             self.stats.ranges_rejected += 1
             return
         self._add_range(rec)
@@ -602,6 +609,84 @@ class Smoother:
             self.stats.extra["gate_lockouts"] = self.stats.extra.get("gate_lockouts", 0) + 1
             return True
         return False
+
+    # ------------------------------------------------------------------ anchor re-check
+    def _watch(self, rec: RangeRecord, accepted: bool) -> None:
+        n = max(int(self.cfg.recheck_window), 8)
+        q = self._recent.get(rec.anchor)
+        if q is None:
+            q = self._recent[rec.anchor] = deque(maxlen=n)
+        q.append((rec, accepted))
+        ev = self._evidence.get(rec.anchor)
+        if ev is None:
+            ev = self._evidence[rec.anchor] = deque(maxlen=max(int(self.cfg.recheck_evidence), n))
+        ev.append(rec)
+        if len(q) < n or accepted:
+            return
+        if self._rejected_fraction(rec.anchor) < self.cfg.recheck_reject_fraction:
+            return
+        # Many anchors rejected at once: the trajectory is off, not one anchor; a fresh fit
+        # over a wrong path would not help.
+        bad = sum(self._rejected_fraction(a) >= self.cfg.recheck_reject_fraction for a in self._recent)
+        if bad > 1 and 2 * bad >= len(self._anchor_index):
+            return
+        self._recheck(rec.anchor)
+
+    def _rejected_fraction(self, a: str) -> float:
+        q = self._recent.get(a)
+        n = max(int(self.cfg.recheck_window), 8)
+        if not q or len(q) < n:
+            return 0.0
+        return sum(1 for _, ok in q if not ok) / len(q)
+
+    def _recheck(self, a: str) -> None:
+        """Re-test anchor ``a`` against a fresh robust multilateration over its latest
+        ranges at the current smoothed positions (ranges corrected by the current
+        calibration). When the fresh fit explains them clearly better (the initialiser's
+        likelihood-ratio test) and lies elsewhere, the anchor is re-initialised there and
+        the window rebuilt around it (a wrong start, e.g. a mirror image fixed from a nearly
+        straight path, is repaired once the path has bent)."""
+        self._recent[a].clear()  # the next test needs a fresh run of rejections
+        recs = list(self._evidence[a])
+        P = self._kf_pose.array()
+        k = np.array([r.k for r in recs])
+        off = np.array([r.offset for r in recs])
+        th = P[k, 2]
+        pos = np.column_stack([P[k, 0] + np.cos(th) * off[:, 0] - np.sin(th) * off[:, 1],
+                               P[k, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]])
+        sc, b = self._calib[self._calib_key(a)]
+        if not sc > 0:
+            return
+        r = np.maximum((np.array([x.z for x in recs]) - b) / sc, 0.0)
+        self.stats.extra["anchor_rechecks"] = self.stats.extra.get("anchor_rechecks", 0) + 1
+        scale = self.cfg.range_sigma
+        hyps = multilaterate(pos, r, scale)
+        if not hyps:
+            return
+        h = hyps[0]
+        cur = self._anchor_xy[a]
+        f_cur = np.linalg.norm(pos - cur, axis=1) - r
+        c_cur = float(robust_cost(f_cur, scale))
+        s2 = max(scale ** 2, h.rms_residual_m ** 2)
+        moved = float(np.linalg.norm(h.xy - cur))
+        # Outliers (NLOS) make a correct anchor lose some ranges, never most: move only when
+        # most ranges miss the current anchor while a well-fixed fresh fit explains them.
+        cur_inliers = float(np.mean(np.abs(f_cur) <= 3.0 * scale))
+        if not (cur_inliers < 0.5 and h.inlier_fraction >= 0.6 and h.sigma_max_m <= 1.0
+                and 2.0 * (c_cur - h.cost) / s2 > self.cfg.recheck_chi2 and moved > 3.0 * scale
+                and np.all(np.isfinite(h.xy)) and np.all(np.isfinite(h.cov))):
+            return
+        self._anchor_xy[a] = np.asarray(h.xy, dtype=float).copy()
+        self._anchor_cov[a] = 4.0 * np.asarray(h.cov) + np.eye(2) * max(moved, self.cfg.anchor_init_sigma_floor) ** 2
+        self._anchor_since[a] = self._t_last if self._t_last is not None else self._kf_t[-1]
+        self._rejects_in_row[a] = 0
+        self.stats.extra["anchors_reinitialised"] = self.stats.extra.get("anchors_reinitialised", 0) + 1
+        self._publish_anchors()
+        # Rebuild the window from the estimate with the anchor moved (the recovery path; not
+        # counted as a solver recovery). What was queued for the next update is in the
+        # window's records, so the rebuild holds it: the queue starts empty.
+        self._new = self._fresh_batch()
+        self._recover(counted=False)
 
     def _add_range(self, rec: RangeRecord) -> None:
         if self._history:
@@ -944,12 +1029,13 @@ class Smoother:
         except SOLVER_ERRORS:
             pass  # a marginal is a report, not the estimate: keep the cached one
 
-    def _recover(self) -> None:
+    def _recover(self, counted: bool = True) -> None:
         """Re-initialise the window from the last good estimate: a fresh smoother holding the
         window's keyframes, anchors and calibration, priors summarising what had been
         marginalised (cached marginals), and the recorded factors among them. If that fails
         too, the newest ranges are dropped; then only priors at the last estimate remain."""
-        self.stats.solver_recoveries += 1
+        if counted:
+            self.stats.solver_recoveries += 1
         n = len(self._kf_pose)
         t_now = self._kf_t[-1]
         lo = self._window_lo
