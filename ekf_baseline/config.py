@@ -92,6 +92,20 @@ class EKFConfig:
     survey_ambiguity: float = 25.0  # cost gap (chi2 units) the runner-up minimum must lose by
     survey_cov_inflation: float = 4.0  # the fit ignores pose drift; inflate its covariance
     survey_grid: int = 60  # cells per side of the coarse search grid
+    # Join only once the path's bend (std of the survey positions across its main axis)
+    # exceeds survey_bend_sigmas x the robot's position sigma: the fit's cost gap takes the
+    # positions as exact, so a bend within the drift does not resolve the mirror image (sim
+    # 80 m field, straight first leg: two anchors mirrored, ATE 69 m -> 0.18 m). 1.0 never
+    # joined there (the sigma grows without anchors) and cost Plaza1 0.47 -> 0.83 m; 0.5 also
+    # never joined; 0.25 and 0.15 leave Plaza unchanged, 0.15 is better on the base sims
+    # (loop 0.077 -> 0.044 m) and on the 80 m field (0.095 vs 0.18 m).
+    survey_needs_bend: bool = True
+    survey_bend_sigmas: float = 0.15
+    # A surveyed anchor that needs this many gate resets within resurvey_window_s is in the
+    # wrong basin (mirror image, outlier-dragged fit): it leaves the state and is surveyed
+    # again from new ranges. 0 = never (the seed's reset only).
+    resurvey_after_resets: int = 3
+    resurvey_window_s: float = 10.0
 
     # --- range calibration: z = scale * d + offset (antenna delay, clock error) --------
     range_calibration: str = "global"  # global | per_anchor | off

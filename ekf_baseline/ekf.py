@@ -72,6 +72,9 @@ class EKF:
         self._median: dict[str, deque] = {}
         self._survey: dict[str, deque] = {}
         self._survey_new: Counter[str] = Counter()
+        self._surveyed: set[str] = set()  # anchors that joined by the survey (may be re-surveyed)
+        self._reset_times: dict[str, deque] = {}
+        self._rejected: dict[str, deque] = {}  # the current run of rejected innovations
         self._innovations: deque = deque(maxlen=max(cfg.range_sigma_window, 10))
         self._range_sigma = cfg.range_sigma
         self._updates = 0
@@ -121,7 +124,7 @@ class EKF:
             self._scale_held.append(i)
 
     def _add_anchor(self, aid: str, xy, cov: np.ndarray, cross_with_robot: bool = False) -> None:
-        if self.cal_mode == "per_anchor":
+        if self.cal_mode == "per_anchor" and aid not in self.cal_index:
             self._add_calibration(aid)
         i = self._grow(xy, [0.0, 0.0])
         self.P[i:i + 2, i:i + 2] = cov
@@ -430,12 +433,17 @@ class EKF:
             self.accepted = False
             self.stats.ranges_rejected += 1
             self._rejections[aid] += 1
+            run = self._rejected.setdefault(aid, deque(maxlen=max(self.cfg.gate_resets_after, 1)))
+            run.append(y)
             if self._rejections[aid] >= self.cfg.gate_resets_after > 0:
                 self._reset_anchor(aid)  # seed: 3 rejections in a row -> the filter is over-sure
                 self.stats.extra["gate_resets"] += 1
                 self._rejections[aid] = 0
+                if self._consistent(run, S):
+                    self._maybe_resurvey(aid)
             return
         self._rejections[aid] = 0
+        self._rejected.pop(aid, None)
         self.accepted = self._scalar_update(idx, H, y, R)
         if self.accepted:
             self.stats.ranges_used += 1
@@ -473,6 +481,13 @@ class EKF:
         data = np.asarray(buf)
         if np.ptp(data[:, :2], axis=0).max() < self.cfg.survey_min_baseline:
             return  # the robot has not moved (or runs without odometry): nothing to fit
+        if self.cfg.survey_needs_bend:
+            # The mirror image across a straight path is told apart only by how the path
+            # bends; a bend smaller than the robot's own position uncertainty may be drift,
+            # so the fit's cost gap (which takes the positions as exact) does not count yet.
+            bend = np.linalg.svd(data[:, :2] - data[:, :2].mean(0), compute_uv=False)[-1] / math.sqrt(len(data))
+            if bend < self.cfg.survey_bend_sigmas * math.sqrt(max(float(np.max(np.linalg.eigvalsh(self.P[0:2, 0:2]))), 0.0)):
+                return
         ic, s, b = self._cal(aid)
         fit = fit_anchor(data[:, :2], data[:, 2], s, b, sigma_floor=self.cfg.range_sigma_min,
                          grid=self.cfg.survey_grid)
@@ -482,7 +497,53 @@ class EKF:
             return
         self._add_anchor(aid, fit.xy, fit.cov * self.cfg.survey_cov_inflation, cross_with_robot=True)
         self.stats.extra["anchors_surveyed"] += 1
+        self._surveyed.add(aid)
         del self._survey[aid]
+
+    def _maybe_resurvey(self, aid: str) -> None:
+        """A reset that does not help means the anchor sits in the wrong basin (a mirror
+        image surveyed from a path that looked straight, a fit dragged by outliers): the
+        seed's reset keeps it there, since its initial covariance is the fit's. When a
+        surveyed anchor needs `resurvey_after_resets` gate resets within `resurvey_window_s`,
+        each after rejections that agree (one state error, not independent NLOS outliers),
+        it leaves the state and is surveyed again from new ranges (delayed initialisation
+        once more), now along the path that has since bent."""
+        n = self.cfg.resurvey_after_resets
+        if n <= 0 or aid not in self._surveyed or self._t is None:
+            return
+        times = self._reset_times.setdefault(aid, deque(maxlen=n))
+        times.append(self._t_pose if self._t_pose is not None else 0.0)
+        if len(times) < n or times[-1] - times[0] > self.cfg.resurvey_window_s:
+            return
+        self._remove_anchor(aid)
+        self.stats.extra["anchors_resurveyed"] = self.stats.extra.get("anchors_resurveyed", 0) + 1
+
+    def _consistent(self, run, S: float) -> bool:
+        """Do the rejected innovations in a row tell of one state error rather than
+        independent outliers? A wrong anchor gives innovations of one sign that agree with
+        each other; NLOS ranges are independent, their spread as large as their size."""
+        ys = np.asarray(run)
+        if not (np.all(ys > 0.0) or np.all(ys < 0.0)):
+            return False
+        return float(np.ptp(ys)) <= max(0.25 * float(np.min(np.abs(ys))), math.sqrt(self.cfg.gate * S))
+
+    def _remove_anchor(self, aid: str) -> None:
+        i = self.anchor_index.pop(aid)
+        keep = np.r_[0:i, i + 2:len(self.x)]
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        self._locked = self._locked[keep]
+        shift = lambda j: j - 2 if j > i else j  # noqa: E731
+        self.anchor_index = {a: shift(j) for a, j in self.anchor_index.items()}
+        self.cal_index = {a: shift(j) for a, j in self.cal_index.items()}
+        self._scale_held = [shift(j) for j in self._scale_held]
+        self._anchor_P0.pop(aid, None)
+        self._surveyed.discard(aid)
+        self._reset_times.pop(aid, None)
+        self._rejections.pop(aid, None)
+        self._rejected.pop(aid, None)
+        self._survey.pop(aid, None)
+        self._survey_new.pop(aid, None)
 
     def _check_definite(self) -> None:
         """Smallest eigenvalue of the free part of P; when it is not positive, reset the

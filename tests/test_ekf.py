@@ -243,3 +243,38 @@ def test_range_scale_is_held_until_odometry_gives_the_metric():
     ekf.process(RangeEvent(3.05, "A", 5.5))
     held = _known_ekf(scale_needs_odometry=False)
     assert held.P[held.cal_index["*"], held.cal_index["*"]] > 0.0
+
+
+def _drive(ekf, anchor, legs, rng, rate=20.0, speed=1.5):
+    """Odometry + one anchor's ranges along straight legs [(duration_s, turn_rate)]; returns
+    the true pose at the end."""
+    x, y, th, t = 0.0, 0.0, 0.0, 0.0
+    ekf.process(OdometryEvent(0.0, 0.0, 0.0))
+    for dur, w in legs:
+        for _ in range(int(dur * rate)):
+            t += 1.0 / rate
+            d, dh = speed / rate, w / rate
+            x += d * math.cos(th + 0.5 * dh)
+            y += d * math.sin(th + 0.5 * dh)
+            th += dh
+            ekf.process(OdometryEvent(t, d, dh))
+            r = math.hypot(x - anchor[0], y - anchor[1]) + rng.normal(0, 0.05)
+            ekf.process(RangeEvent(t, "far", r))
+    return np.array([x, y, th])
+
+
+def test_survey_waits_for_a_bend_larger_than_the_robot_uncertainty():
+    # An anchor 60 m to the side of a straight leg: its mirror image fits as well, and the
+    # slight bend the odometry noise model allows must not count as resolving it.
+    rng = np.random.default_rng(3)
+    anchor = np.array([10.0, 60.0])
+    ekf = EKF(EKFConfig(range_sigma_adaptive=False, range_sigma=0.05),
+              EstimatorContext(start_pose=(0.0, 0.0, 0.0)))
+    _drive(ekf, anchor, [(12.0, 0.0)], rng)
+    assert "far" not in ekf.anchor_index
+    ekf2 = EKF(EKFConfig(range_sigma_adaptive=False, range_sigma=0.05),
+               EstimatorContext(start_pose=(0.0, 0.0, 0.0)))
+    _drive(ekf2, anchor, [(12.0, 0.0), (10.0, 0.3)], rng)
+    assert "far" in ekf2.anchor_index
+    i = ekf2.anchor_index["far"]
+    assert np.linalg.norm(ekf2.x[i:i + 2] - anchor) < 1.0  # the true side, not (10, -60)
