@@ -345,3 +345,14 @@ def test_a_wrongly_initialised_anchor_is_detected_and_reinitialised(monkeypatch)
     assert err.max() < 0.4  # without the re-check: c 8 m off, the others up to 3.8 m
 
     monkeypatch.setattr(AnchorInitializer, "try_initialize", real)
+
+
+def test_alternating_refine_converges_along_the_scale_valley():
+    # Block coordinate descent crept along the scale-geometry valley (scale 0.959 -> 0.977 in
+    # 12 outer iterations, truth 1.0): refined ATE 0.23 m against the joint solve's 0.03 m.
+    src = open_source("sim:loop?seed=2&range_sigma=0.5", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    m = run_metrics(run_estimators(src, {"rosam": sm}, refine=True))["estimators"]["rosam"]
+    assert m["calibration"]["scale"] == pytest.approx(1.0, abs=0.005)
+    assert m["ate_refined_m"] < 0.08
+    assert m["anchor_rmse_m"] < 0.1

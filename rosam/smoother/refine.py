@@ -15,6 +15,7 @@ ATE, anchors and calibration (to 1e-4) as the joint CustomFactor solve's ~14 s.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -105,6 +106,10 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
     graph = base_graph
     n_outer = 0
     M = len(calib)
+    hist: list[np.ndarray] = []  # calibration iterates since the last extrapolation
+    fallback = None  # (values, calib) to return to when an extrapolation did not pay
+    last_cost = math.inf
+    hold_off = 0
     for n_outer in range(1, max_outer + 1):
         graph = gtsam.NonlinearFactorGraph(base_graph)
         s = calib[R.calib, 0]
@@ -128,6 +133,18 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
             calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
         if not calibrate:
             break
+        # The joint cost at this solve (the native graph is exactly it for this scale, but
+        # for the scale prior).
+        cost = graph.error(values) + float(np.sum(0.5 * (calib[:, 0] - prior_mean[0]) ** 2 / prior_cov[0, 0]))
+        if fallback is not None:
+            if not cost < last_cost:  # the extrapolated scale did not pay: back, go on plainly
+                values, calib = fallback
+                calib = calib.copy()
+                hist, hold_off = [calib.copy()], 3
+                fallback = None
+                continue
+            fallback = None
+        last_cost = cost
         poses, anchors = read_state(values)
         d = distances(R, poses, anchors)
         new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
@@ -135,4 +152,20 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         calib = new
         if change < tol or (deadline is not None and time.monotonic() >= deadline):
             break
+        # Block coordinate descent creeps along the scale-geometry valley (the step shrinks
+        # by a nearly constant ratio, ~0.95 per outer iteration on a noisy sim): extrapolate
+        # the geometric series (Aitken) and keep it only if the next solve's cost is lower.
+        hist.append(new.copy())
+        hold_off -= 1
+        if len(hist) >= 3 and hold_off <= 0 and n_outer < max_outer - 1:
+            d1, d2 = (hist[-2] - hist[-3]).ravel(), (hist[-1] - hist[-2]).ravel()
+            n1, n2 = float(np.linalg.norm(d1)), float(np.linalg.norm(d2))
+            if n1 > 0 and n2 > 0:
+                ratio = float(d2 @ d1) / (n1 * n1)
+                if 0.0 < ratio < 1.0 and float(d2 @ d1) / (n1 * n2) > 0.9:
+                    jump = new + min(ratio / (1.0 - ratio), 30.0) * (hist[-1] - hist[-2])
+                    if np.all(np.isfinite(jump)) and np.all(jump[:, 0] > 0):
+                        fallback = (gtsam.Values(values), new.copy())
+                        calib = jump
+                        hist = []
     return values, graph, calib, covs, n_outer
