@@ -116,6 +116,14 @@ class EKFConfig:
     # against the map's size); measured on sim:noodom the EKF then drifts to s = 0.92 with
     # the map 9 % too large, though its anchors are surveyed to 0.1 m (readme).
     scale_needs_odometry: bool = True
+    # A surveyed anchor was fitted with the current (scale, offset): join it with that
+    # correlation, J = d xy / d(s, b) from the fit's implicit derivative. Correct, but
+    # measured mixed, so off: a large range bias is then learnt (loop, s 1.07 b 0.5: ATE
+    # 1.25 -> 0.19 m, s 0.956 -> 1.053; Plaza1 anchors 1.07 -> 0.17 m RMSE) while unbiased
+    # runs get worse (sim:loop 0.044 -> 0.24 m, Plaza2 0.62 -> 0.86 m, sim:bias 0.40 ->
+    # 0.76 m): coupling the map to s lets the linearisation's spurious information on the
+    # map-size/scale direction move the whole map (readme, "Range scale drift").
+    survey_calibration_cross: bool = False
 
     # --- gauge (seed failure cases 1 and 3) --------------------------------------------
     # Default: the start pose (from the source, small covariance) is the gauge; the first

@@ -123,7 +123,8 @@ class EKF:
             self.P[i, i] = 0.0
             self._scale_held.append(i)
 
-    def _add_anchor(self, aid: str, xy, cov: np.ndarray, cross_with_robot: bool = False) -> None:
+    def _add_anchor(self, aid: str, xy, cov: np.ndarray, cross_with_robot: bool = False,
+                    d_calibration: np.ndarray | None = None) -> None:
         if self.cal_mode == "per_anchor" and aid not in self.cal_index:
             self._add_calibration(aid)
         i = self._grow(xy, [0.0, 0.0])
@@ -131,9 +132,18 @@ class EKF:
         if cross_with_robot:
             # Surveyed in the robot's frame: the anchor = robot position + fitted offset, so
             # it inherits the robot position's uncertainty and its correlations.
-            self.P[i:i + 2, :i] = self.P[0:2, :i]
-            self.P[:i, i:i + 2] = self.P[:i, 0:2]
-            self.P[i:i + 2, i:i + 2] += self.P[0:2, 0:2]
+            # The fit also assumed the current range calibration: anchor = robot + offset(s, b),
+            # so J = [I | d xy / d(s, b)] over (robot xy, calibration).
+            rows = [0, 1]
+            J = np.eye(2)
+            ic = self.cal_index.get(aid, self.cal_index.get(GLOBAL))
+            if self.cfg.survey_calibration_cross and d_calibration is not None and ic is not None:
+                rows += [ic, ic + 1]
+                J = np.hstack([J, d_calibration])
+            cross = J @ self.P[rows, :i]
+            self.P[i:i + 2, :i] = cross
+            self.P[:i, i:i + 2] = cross.T
+            self.P[i:i + 2, i:i + 2] += J @ self.P[np.ix_(rows, rows)] @ J.T
         self.anchor_index[aid] = i
         self._anchor_P0[aid] = self.P[i:i + 2, i:i + 2].copy()
         if aid == self.cfg.reference_anchor:
@@ -495,7 +505,8 @@ class EKF:
             return
         if math.sqrt(float(np.max(np.linalg.eigvalsh(fit.cov)))) > self.cfg.survey_max_sigma:
             return
-        self._add_anchor(aid, fit.xy, fit.cov * self.cfg.survey_cov_inflation, cross_with_robot=True)
+        self._add_anchor(aid, fit.xy, fit.cov * self.cfg.survey_cov_inflation, cross_with_robot=True,
+                         d_calibration=fit.d_calibration)
         self.stats.extra["anchors_surveyed"] += 1
         self._surveyed.add(aid)
         del self._survey[aid]

@@ -28,6 +28,9 @@ class AnchorFit:
     inliers: int
     cost: float  # truncated chi-square cost at xy
     runner_up_gap: float  # cost gap to the best competing minimum (inf when none)
+    # d xy / d (scale, offset) of the range model the fit assumed: the anchor is a function
+    # of the calibration too, so the filter must carry that correlation (2x2, columns s, b).
+    d_calibration: np.ndarray | None = None
 
 
 def _residuals(a, points, dist):
@@ -136,4 +139,11 @@ def fit_anchor(points, ranges, scale: float = 1.0, offset: float = 0.0, sigma_fl
     # A competitor counts when it is a distinct minimum: farther than 4 sigma of the fit.
     far = 4.0 * float(np.sqrt(np.max(np.linalg.eigvalsh(cov)))) + 0.5
     gaps = [c[0] - cost for c in candidates[1:] if np.hypot(*(c[1] - best)) > far]
-    return AnchorFit(best, cov, sigma, int(inl.sum()), cost, min(gaps) if gaps else float("inf"))
+    # Implicit derivative of the optimum J^T r = 0 wrt the distances dist = (z - b) / s:
+    # d xy = (J^T J)^-1 J^T d dist, with d dist = -(d b + dist d s) / s.
+    diff = best[None, :] - points[inl]
+    J = diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-6)[:, None]
+    A = np.linalg.inv(JtJ)
+    sc = max(scale, 1e-3)
+    d_cal = np.column_stack([-(A @ (J.T @ dist[inl])) / sc, -(A @ J.sum(0)) / sc])
+    return AnchorFit(best, cov, sigma, int(inl.sum()), cost, min(gaps) if gaps else float("inf"), d_cal)

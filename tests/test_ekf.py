@@ -278,3 +278,16 @@ def test_survey_waits_for_a_bend_larger_than_the_robot_uncertainty():
     assert "far" in ekf2.anchor_index
     i = ekf2.anchor_index["far"]
     assert np.linalg.norm(ekf2.x[i:i + 2] - anchor) < 1.0  # the true side, not (10, -60)
+
+
+def test_survey_fit_reports_its_derivative_wrt_the_range_calibration():
+    rng = np.random.default_rng(1)
+    s = np.linspace(0, 4, 200)
+    pts = np.column_stack([5 + 4 * np.cos(s), 5 + 4 * np.sin(s)])
+    anchor = np.array([1.0, 8.0])
+    z = 1.05 * np.linalg.norm(pts - anchor, axis=1) + 0.3 + rng.normal(0, 0.05, len(s))
+    f = fit_anchor(pts, z, 1.0, 0.0)
+    e = 1e-4
+    num = np.column_stack([(fit_anchor(pts, z, 1.0 + e, 0.0).xy - f.xy) / e,
+                           (fit_anchor(pts, z, 1.0, e).xy - f.xy) / e])
+    assert np.allclose(f.d_calibration, num, atol=0.05)
