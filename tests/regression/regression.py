@@ -12,7 +12,12 @@ THRESHOLDS = Path(__file__).with_name("thresholds.toml")
 # Real logs, then seeded sim scenarios (seed pinned in the spec so a change of the default
 # seed cannot move the figures silently).
 CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropouts?seed=0",
-         "sim:bias?seed=0", "sim:noodom?seed=0"]
+         "sim:bias?seed=0", "sim:noodom?seed=0",
+         # Found by the robustness sweep (scripts/sweep.py): a long straight first leg far from
+         # the anchors in an 80 m field, a large range bias, and heavy one-sided NLOS.
+         "sim:loop?seed=2&field_size=80&speed=1.5&duration_s=300",
+         "sim:loop?seed=1&range_scale=1.07&range_offset=0.5",
+         "sim:random?seed=1&nlos_rate=0.2&nlos_max=10"]
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
 
