@@ -109,6 +109,12 @@ def bench_long(args):
     print(f"{args.long_source}: {res.duration_s:.0f} s of data, {n} updates, wall {m['wall_s']:.1f} s, {m['realtime_factor']:.0f}x real time")
     print(f"update p99 first tenth {pct(first, 99):.2f} ms, last tenth {pct(last, 99):.2f} ms, ratio {pct(last, 99) / pct(first, 99):.2f}")
     print(f"update p50 first tenth {pct(first, 50):.2f} ms, last tenth {pct(last, 50):.2f} ms")
+    cpu = sm.upd_cpu
+    k = len(cpu) // 10
+    if k:
+        c_first, c_last = cpu[:k], cpu[-k:]
+        print(f"update p99, CPU time of this thread: first tenth {pct(c_first, 99):.2f} ms, last tenth "
+              f"{pct(c_last, 99):.2f} ms, ratio {pct(c_last, 99) / pct(c_first, 99):.2f}")
     if len(rss):
         # RSS (MB) in each tenth of the run's data time (mean of the samples in it)
         t = rss[:, 0] - res.first_t
