@@ -34,10 +34,10 @@ def main() -> None:
         res = compare(spec, NAMES, load_config(), out)
         for name in NAMES:
             m = res.metrics["estimators"][name]
-            cal = m.get("calibration") or {}
+            cal = (m.get("calibration") or {}) if m.get("anchors") else {}  # no map, no calibration
             rows.append(
-                f"| {spec} | {name} | {_f(m['ate_online_m'])} | {_f(m['ate_final_m'])} | {_f(m['ate_refined_m'])} "
-                f"| {_f(m['anchor_rmse_m'])} | {_f(cal.get('scale'), '.3f')} / {_f(cal.get('offset_m'))} "
+                f"| {spec} | {name} | {_f(m['ate_online_m'], '.3f')} | {_f(m['ate_final_m'], '.3f')} "
+                f"| {_f(m['ate_refined_m'], '.3f')} | {_f(m['anchor_rmse_m'], '.3f')} | {_f(cal.get('scale'), '.3f')} / {_f(cal.get('offset_m'))} "
                 f"| {m['ranges_used']} / {m['ranges_rejected']} | {_f(m['realtime_factor'], '.0f')} "
                 f"| {_f(m['latency_ms']['p99'])} |")
         if spec == "plaza2":
