@@ -302,13 +302,7 @@ class Smoother:
             anchor_key=np.fromiter((L(self._anchor_index[r.anchor]) for r in recs), dtype=np.int64, count=len(recs)),
             anchor=np.fromiter((self._anchor_index[r.anchor] for r in recs), dtype=np.int64, count=len(recs)),
             calib=np.fromiter((cindex[self._calib_key(r.anchor)] for r in recs), dtype=np.int64, count=len(recs)))
-        g = gtsam.NonlinearFactorGraph()
-        g.add(F.pose_prior(X(0), self._start, self._first_cov))
-        for rec in self._betweens:
-            g.add(between(rec))
-        for a, (xy, cov) in self._anchor_prior.items():
-            if a in self._known:
-                g.add(F.anchor_prior(L(self._anchor_index[a]), xy, cov))
+        g = self._motion_graph()
         v = gtsam.Values()
         for i in range(n_kf):
             v.insert(X(i), gtsam.Pose2(*self._kf_pose[i]))
@@ -857,16 +851,21 @@ class Smoother:
         self.stats.extra["startup_offset_starts"] = tried
         return best
 
-    def _full_graph(self, first: int = 0):
-        """Every recorded factor (from keyframe ``first`` on) and the current values."""
+    def _motion_graph(self) -> gtsam.NonlinearFactorGraph:
+        """The gauge prior, every odometry factor and the known anchors' priors: the part of
+        the whole-log graph that has no range in it."""
         g = gtsam.NonlinearFactorGraph()
-        cfg = self.cfg
         g.add(F.pose_prior(X(0), self._start, self._first_cov))
         for rec in self._betweens:
             g.add(between(rec))
         for a, (xy, cov) in self._anchor_prior.items():
             if a in self._known:
                 g.add(F.anchor_prior(L(self._anchor_index[a]), xy, cov))
+        return g
+
+    def _full_graph(self, first: int = 0):
+        """Every recorded factor (from keyframe ``first`` on) and the current values."""
+        g = self._motion_graph()
         for ck in self._calib:
             g.add(F.calib_prior(ck, np.array([1.0, 0.0]), self._calib_prior_cov()))
         for rec in self._ranges + self._refine_only:
