@@ -66,6 +66,8 @@ class EKF:
         self._t_pose: float | None = None  # time the pose in x refers to
         self._t_odom: float | None = None  # end of the last odometry interval
         self._has_odometry = False
+        self._odom_intervals: deque = deque(maxlen=5)  # the last odometry intervals (s)
+        self._extrapolated = np.zeros(2)  # distance, turn extrapolated since the last odometry
         self._scale_held: list[int] = []  # scale entries held at 1 until odometry arrives
         self._heading_odom = float(start[2])
         self._rejections: Counter[str] = Counter()
@@ -320,12 +322,18 @@ class EKF:
         return Q
 
     def _predict_cv(self, t: float) -> None:
+        if self._has_odometry and self._odom_intervals:
+            # Extrapolate at most one usual odometry interval past the last increment: when
+            # odometry stalls, the robot is not driven on at its last speed.
+            t = min(t, max(self._t_pose, self._t_odom + float(np.median(self._odom_intervals))))
         dt = t - self._t_pose
         if dt <= 0.0:
             return
         # Between odometry events the pose is extrapolated with the odometry's last v, w: that
         # motion carries the odometry noise model too.
         motion = (self.x[3] * dt, self.x[4] * dt, self.x[2] + 0.5 * self.x[4] * dt) if self._has_odometry else None
+        if self._has_odometry:
+            self._extrapolated += (self.x[3] * dt, self.x[4] * dt)
         self.x[:ROBOT], F = constant_velocity_motion(self.x[:ROBOT], dt)
         self.x[2] = _wrap(self.x[2])
         self._propagate(F, dt, random_walk_vw=not self._has_odometry, motion=motion)
@@ -333,18 +341,26 @@ class EKF:
 
     def _on_odometry(self, ev: OdometryEvent) -> None:
         interval = ev.t - self._t_odom if self._t_odom is not None else 0.0
-        # Part of this interval may already have been extrapolated (to a range's time)
-        # with the previous velocity; apply only the remaining fraction of the increment.
-        done = (self._t_pose - self._t_odom) / interval if interval > 0.0 else 0.0
-        rest = 1.0 - min(max(done, 0.0), 1.0)
+        # Part of this increment may already have been extrapolated (to ranges' times) with
+        # the previous velocity; apply what is left of it, in distance and turn, not in time:
+        # then the poses add up to the odometry exactly however its stamps jitter (live
+        # stamps are arrival times), and an over-extrapolation is taken back.
         dt = max(ev.t - self._t_pose, 0.0)
-        d, dh = ev.distance * rest, ev.dheading * rest
+        d, dh = ev.distance - self._extrapolated[0], ev.dheading - self._extrapolated[1]
+        self._extrapolated = np.zeros(2)
         motion = (d, dh, self.x[2] + 0.5 * dh)
         self.x[:ROBOT], F = odometry_motion(self.x[:ROBOT], d, dh)
         self.x[2] = _wrap(self.x[2])
         self._propagate(F, dt, random_walk_vw=False, motion=motion)
-        # v and w are now the odometry's, not estimated: drop their correlations.
+        # v and w are now the odometry's, not estimated: drop their correlations. The
+        # interval is kept within [1/2, 2] x the median of the last ones: stamped on arrival
+        # (live), one interval can be a few ms while the increment covers the usual one, and
+        # v = d / that interval would throw the extrapolation to the next range far off.
         span = interval if interval > 0.0 else dt
+        if interval > 0.0:
+            self._odom_intervals.append(interval)
+            typical = float(np.median(self._odom_intervals))
+            span = min(max(interval, 0.5 * typical), 2.0 * typical)
         self.x[3] = ev.distance / span if span > 0.0 else 0.0
         self.x[4] = ev.dheading / span if span > 0.0 else 0.0
         self.P[3:5, :] = 0.0

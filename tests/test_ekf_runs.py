@@ -66,3 +66,32 @@ def test_no_start_pose_and_no_known_anchors_keeps_the_origin_as_gauge():
 
     ekf.process(OdometryEvent(0.0, 0.0, 0.0))
     assert list(ekf.estimate().pose) == [0.0, 0.0, 0.0]
+
+
+def test_odometry_stamped_on_arrival_with_jitter_does_not_throw_the_extrapolation():
+    """Live odometry is stamped on arrival: one interval may be a few ms, the next twice the
+    nominal, while each increment still covers the usual 0.1 s. The filter must not take
+    v = d / (a 10 ms interval) and extrapolate the robot far ahead to the next range."""
+    import dataclasses
+
+    from rosam.core.events import OdometryEvent
+    from rosam.core.source import Source
+
+    cfg = load_config()
+    src = open_source("sim?duration_s=60", cfg)
+    events, k = [], 0
+    for ev in src:
+        if isinstance(ev, OdometryEvent):
+            k += 1
+            # every other odometry line arrives 45 ms late, right before the next one
+            ev = dataclasses.replace(ev, t=ev.t + (0.045 if k % 2 else 0.0))
+        events.append(ev)
+    events.sort(key=lambda e: e.t)
+    jittered = Source(src.meta, events)
+    from rosam.pipeline import run_pipeline
+
+    clean = run_pipeline(open_source("sim?duration_s=60", cfg), ["ekf"], cfg, refine=False, progress=False)
+    late = run_pipeline(jittered, ["ekf"], cfg, refine=False, progress=False)
+    a = clean.metrics["estimators"]["ekf"]["ate_online_m"]
+    b = late.metrics["estimators"]["ekf"]["ate_online_m"]
+    assert b < 1.5 * a + 0.02, (a, b)
