@@ -6,7 +6,6 @@ viewer with one message; it never stops the estimators.
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 from urllib.parse import quote
@@ -14,6 +13,7 @@ from urllib.parse import quote
 import numpy as np
 
 from rosam.core.errors import RosamError
+from rosam.report.geometry import ellipse_points
 
 
 class NullViewer:
@@ -21,14 +21,6 @@ class NullViewer:
     def ranges(self, t: float, events) -> None: ...
     def pose(self, name: str, estimate) -> None: ...
     def close(self) -> None: ...
-
-
-def covariance_ellipse(xy, cov2, n_sigma: float = 2.0, n: int = 36) -> np.ndarray:
-    w, v = np.linalg.eigh(0.5 * (cov2 + cov2.T))
-    w = np.sqrt(np.clip(w, 0.0, None)) * n_sigma
-    a = np.linspace(0.0, 2.0 * math.pi, n + 1)
-    circle = np.stack([np.cos(a) * w[0], np.sin(a) * w[1]])
-    return (v @ circle).T + np.asarray(xy)[:2]
 
 
 class RerunViewer(NullViewer):
@@ -89,8 +81,9 @@ class RerunViewer(NullViewer):
         trail = self._trails.setdefault(name, [])
         trail.append((x, y))
         del trail[: max(0, len(trail) - self.trail_max)]
-        if est.cov is not None:
-            rr.log(f"world/{name}/covariance", rr.LineStrips2D([covariance_ellipse((x, y), np.asarray(est.cov)[:2, :2])]))
+        ring = None if est.cov is None else ellipse_points((x, y), np.asarray(est.cov)[:2, :2], n=36)
+        if ring is not None:
+            rr.log(f"world/{name}/covariance", rr.LineStrips2D([ring]))
         wall = time.monotonic()
         if wall - self._sent.get(name, 0.0) >= self.TRAIL_EVERY_S:
             self._sent[name] = wall

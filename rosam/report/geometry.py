@@ -71,9 +71,15 @@ def ellipse_points(xy, cov, nsigma: float = 2.0, n: int = 48) -> np.ndarray | No
     covariance is missing or not positive semi-definite."""
     if cov is None:
         return None
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    if vals.min() < 0 or not np.all(np.isfinite(vals)):
+    cov = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(cov)):
         return None
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    # Round-off can leave a semi-definite covariance a hair below zero: that is a flat
+    # ellipse, not an invalid one.
+    if vals.min() < -1e-12 * max(float(np.abs(vals).max()), 1e-300):
+        return None
+    vals = np.clip(vals, 0.0, None)
     a = np.linspace(0.0, 2.0 * math.pi, n + 1)
     circle = np.column_stack([np.cos(a), np.sin(a)])
     return np.asarray(xy, dtype=float) + nsigma * (circle * np.sqrt(vals)) @ vecs.T
