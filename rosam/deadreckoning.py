@@ -21,6 +21,21 @@ def integrate_odometry(pose, distance: float, dheading: float) -> np.ndarray:
                      float(wrap_angle(th + dheading))])
 
 
+def dead_reckoned_ranges(events, start_pose, seconds: float | None = None):
+    """Each range with the dead-reckoned robot position at it: (RangeEvent, xy copy), over
+    the first ``seconds`` of ``events`` (all when None). What anchor multilateration is fed."""
+    pose = np.array(start_pose if start_pose is not None else (0.0, 0.0, 0.0), dtype=float)
+    t0 = None
+    for ev in events:
+        t0 = ev.t if t0 is None else t0
+        if seconds is not None and ev.t - t0 > seconds:
+            return
+        if isinstance(ev, OdometryEvent):
+            pose = integrate_odometry(pose, ev.distance, ev.dheading)
+        elif isinstance(ev, RangeEvent):
+            yield ev, pose[:2].copy()
+
+
 class DeadReckoning:
     name = "deadreckoning"
 

@@ -27,21 +27,13 @@ def bench_multilaterate(n: int, repeats: int = 30) -> float:
 
 
 def bench_plaza(name: str, seconds: float = 120.0) -> dict:
-    from rosam.core.events import OdometryEvent
-    from rosam.deadreckoning import integrate_odometry
+    from rosam.deadreckoning import dead_reckoned_ranges
     from rosam.sources import open_source
 
     src = open_source(name, None)
-    pose = np.array(src.meta.start_pose, dtype=float)
-    init, done, calls, t0 = AnchorInitializer(), set(), [], None
-    for ev in src:
-        t0 = ev.t if t0 is None else t0
-        if ev.t - t0 > seconds:
-            break
-        if isinstance(ev, OdometryEvent):
-            pose = integrate_odometry(pose, ev.distance, ev.dheading)
-            continue
-        init.add(ev.anchor, pose[:2], ev.range, ev.t)
+    init, done, calls = AnchorInitializer(), set(), []
+    for ev, xy in dead_reckoned_ranges(src, src.meta.start_pose, seconds):
+        init.add(ev.anchor, xy, ev.range, ev.t)
         if ev.anchor in done:
             continue
         t = time.perf_counter()

@@ -279,21 +279,11 @@ def test_reposition_replaces_stored_positions():
 
 def _plaza_window(name, seconds):
     pytest.importorskip("gtsam")  # the logs ship inside the gtsam wheel
-    from rosam.core.events import OdometryEvent, RangeEvent
-    from rosam.deadreckoning import integrate_odometry
+    from rosam.deadreckoning import dead_reckoned_ranges
     from rosam.sources import open_source
 
     src = open_source(name, None)
-    pose = np.array(src.meta.start_pose, dtype=float)
-    rows, t0 = [], None
-    for ev in src:
-        t0 = ev.t if t0 is None else t0
-        if ev.t - t0 > seconds:
-            break
-        if isinstance(ev, OdometryEvent):
-            pose = integrate_odometry(pose, ev.distance, ev.dheading)
-        elif isinstance(ev, RangeEvent):
-            rows.append((ev.t, ev.anchor, ev.range, pose[:2].copy()))
+    rows = [(ev.t, ev.anchor, ev.range, xy) for ev, xy in dead_reckoned_ranges(src, src.meta.start_pose, seconds)]
     return src.meta.ground_truth, rows
 
 
