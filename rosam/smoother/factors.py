@@ -86,9 +86,13 @@ def range_noise(sigma: float, kernel: str, k: float):
     return robust(gtsam.noiseModel.Isotropic.Sigma(1, sigma), kernel, k)
 
 
+_JITTER = {n: np.eye(n) * 1e-12 for n in (1, 2, 3)}
+
+
 def gaussian(cov: np.ndarray):
     cov = np.asarray(cov, dtype=float)
-    cov = 0.5 * (cov + cov.T) + np.eye(len(cov)) * 1e-12
+    n = len(cov)
+    cov = 0.5 * (cov + cov.T) + (_JITTER[n] if n in _JITTER else np.eye(n) * 1e-12)
     return gtsam.noiseModel.Gaussian.Covariance(cov)
 
 

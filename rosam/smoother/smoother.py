@@ -177,7 +177,7 @@ class Smoother:
         return self._t_last if self._t_last is not None else (self.track.kf_t[-1] if len(self.track) else 0.0)
 
     def estimate(self) -> Estimate | None:
-        now = self.track.pose_now()
+        now = self.track.pose_now(self.window.newest_marginal())
         if now is None:
             return None
         return Estimate(t=float(self._t_last), pose=now[0], cov=self._world_cov(now[0], now[1]),

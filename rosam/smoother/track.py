@@ -190,8 +190,9 @@ class Track:
                                 P[k, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]])
 
     # ------------------------------------------------------------------ outputs
-    def pose_now(self):
-        """(pose, covariance) of the latest keyframe composed with the odometry since, or None."""
+    def pose_now(self, kf_cov: np.ndarray | None = None):
+        """(pose, covariance) of the latest keyframe composed with the odometry since, or None.
+        ``kf_cov``: the latest keyframe's covariance when known better than the prediction."""
         if not self.kf_pose:
             return None
         pose = compose(self.kf_pose[-1], self.inc.pose)
@@ -200,7 +201,7 @@ class Track:
         if not (math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2])):
             return None
         J = adjoint_inverse(self.inc.pose)
-        base = self.kf_cov if self.kf_cov is not None else self.start_cov
+        base = kf_cov if kf_cov is not None else self.kf_cov if self.kf_cov is not None else self.start_cov
         return pose, J @ base @ J.T + self.inc.cov
 
     def final_trajectory(self) -> Trajectory:

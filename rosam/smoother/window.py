@@ -8,81 +8,20 @@ rebuild needs them), popped as their keyframes are marginalised.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import gtsam
 import numpy as np
 
 from . import factors as F
+from .calibration_variable import UNIT, JointCalibration, NativeCalibration
 from .graph import B, BetweenRecord, L, RangeRecord, X, adopt, between, current_values
 from .scale import ScaleFit
 
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
 # C++ exceptions arrive as RuntimeError; a key without value as ValueError / IndexError.
 SOLVER_ERRORS = (RuntimeError, ValueError, IndexError, OverflowError, ArithmeticError)
-UNIT = np.array([1.0, 0.0])  # the calibration's prior mean
-
-
-class JointCalibration:
-    """The calibration as one (scale, offset) variable C in the graph, ranges as the
-    calibrated CustomFactor (a Python callback per linearisation): the exact joint model,
-    used while the scale is still moving along the scale-geometry valley."""
-
-    native = False
-
-    def __init__(self, anchors, ranges):
-        self.anchors, self.ranges = anchors, ranges
-
-    def key(self, ck):
-        return ck
-
-    def value(self, ck):
-        return self.anchors.calib[ck]
-
-    def prior(self, ck, mean, cov):
-        return F.calib_prior(ck, mean, cov)
-
-    def factor(self, rec):
-        return self.ranges.calibrated(rec)
-
-    def marginal(self, isam, ck):
-        return isam.marginalCovariance(ck)
-
-    def read(self, isam, ck):
-        return np.asarray(isam.calculateEstimateVector(ck), dtype=float)
-
-
-class NativeCalibration(JointCalibration):
-    """The offset as the variable b' = b / s of gtsam's native bias range factor on z / s, the
-    scale held outside the graph (scale.py): no Python on the hot path."""
-
-    native = True
-
-    def key(self, ck):
-        return B(ck)
-
-    def value(self, ck):
-        c = self.anchors.calib[ck]
-        return float(c[1] / c[0])
-
-    def prior(self, ck, mean, cov):
-        s = float(self.anchors.calib[ck][0])
-        return gtsam.PriorFactorDouble(B(ck), float(mean[1]) / s,
-                                       gtsam.noiseModel.Isotropic.Sigma(1, max(float(cov[1, 1]), 1e-18) ** 0.5 / s))
-
-    def factor(self, rec):
-        return self.ranges.factor(rec)
-
-    def read(self, isam, ck):
-        c = self.anchors.calib[ck]
-        return np.array([c[0], isam.calculateEstimateDouble(B(ck)) * c[0]])
-
-    def marginal(self, isam, ck):
-        c = self.anchors.calib[ck]
-        old = self.anchors.calib_cov.get(ck, self.anchors.calib_prior_cov())
-        return np.diag([old[0, 0], float(isam.marginalCovariance(B(ck))[0, 0]) * c[0] ** 2])
-
-
 class Window:
     def __init__(self, cfg, track, anchors, ranges, hold, errors, stats):
         self.cfg, self.wcfg = cfg, cfg.window
@@ -97,6 +36,7 @@ class Window:
         self._good_ranges = 0  # n_ranges at the last successful update
         self._new = self._fresh()
         self._remove_next: list[int] = []
+        self._newest: tuple[int, np.ndarray] | None = None  # (keyframe, marginal) for estimate()
         self.scale = ScaleFit(cfg, anchors, track)
         self.cv = NativeCalibration(anchors, ranges) if cfg.range.scale_sigma_native >= 1 else JointCalibration(anchors, ranges)
 
@@ -114,6 +54,7 @@ class Window:
     def solver_update(self, graph, values, stamps) -> None:
         """The one call into the incremental solver (a seam for failure-injection tests)."""
         remove, self._remove_next = self._remove_next, []
+        self._newest = None
         if remove:
             self.isam.update(graph, values, stamps, remove)
         else:
@@ -217,8 +158,6 @@ class Window:
         self.stats.extra["updates"] += 1
         if self.stats.extra["updates"] % every == 0:
             self.marginals()
-        else:
-            self.latest_marginal()
         if self.hold.held:
             return
         if not self.cv.native:
@@ -273,8 +212,9 @@ class Window:
         pose = (p.x(), p.y(), p.theta())
         xy = {a: isam.calculateEstimatePoint2(L(j)) for a, j in an.index.items()}
         calib = {ck: self.cv.read(isam, ck) for ck in an.calib}
-        if not (np.isfinite(pose).all() and all(np.isfinite(v).all() for v in xy.values())
-                and all(np.isfinite(c).all() for c in calib.values())):
+        # one sum: NaN or inf anywhere makes it non-finite (per-array checks cost more than the read)
+        total = sum(pose) + sum(v[0] + v[1] for v in xy.values()) + sum(c[0] + c[1] for c in calib.values())
+        if not math.isfinite(total):
             raise RuntimeError("the smoother's estimate is not finite")
         tr.kf_pose[n - 1] = pose
         an.xy.update(xy)
@@ -306,18 +246,26 @@ class Window:
         if not adopt(est, self.lo, n, self.track, self.anchors):
             raise RuntimeError("the smoother's estimate is not finite")
 
-    def latest_marginal(self) -> None:
-        """The newest keyframe's marginal after every update (one variable, ~0.1 ms): predicted
-        forward from an older marginal it would ignore the ranges of every update between, and
-        the pose ellipse would claim metres of error where there are centimetres."""
+    def newest_marginal(self) -> np.ndarray | None:
+        """The newest keyframe's marginal, computed when an estimate asks for it and cached
+        until the next update (~0.1 ms; estimate() is read at display rate live, after every
+        event by the runner). Predicted forward from an older marginal it would ignore the
+        ranges of every update between, and the pose ellipse would claim metres of error where
+        there are centimetres. The gate does not use it: the estimate's cadence must not
+        change the result."""
+        n = len(self.track) - 1
+        if self._newest is not None and self._newest[0] == n:
+            return self._newest[1]
         if self.isam is None:
-            return
+            return None
         try:
-            cov = self.isam.marginalCovariance(X(len(self.track) - 1))
+            cov = self.isam.marginalCovariance(X(n))
         except SOLVER_ERRORS:
-            return
-        if np.all(np.isfinite(cov)):
-            self.track.kf_cov = cov
+            return None
+        if not np.all(np.isfinite(cov)):
+            return None
+        self._newest = (n, cov)
+        return cov
 
     def marginals(self) -> None:
         """The latest keyframe's, the anchors' and the calibration's marginal covariances
@@ -329,6 +277,7 @@ class Window:
             cov = self.isam.marginalCovariance(X(len(self.track) - 1))
             if np.all(np.isfinite(cov)):
                 self.track.kf_cov = cov
+                self._newest = (len(self.track) - 1, cov)
             for a, j in an.index.items():
                 ca = self.isam.marginalCovariance(L(j))
                 if np.all(np.isfinite(ca)):
