@@ -146,9 +146,9 @@ def run_estimators(
             seen_odometry = seen_odometry or is_odom
             if keep_ranges and isinstance(ev, RangeEvent):
                 ranges.append(ev)
+            key = event_key(ev).encode()  # events are frozen: every estimator is handed this one
             for name, run in runs.items():
-                # hashed per estimator, from the very event it is handed
-                hashes[name].update(event_key(ev).encode())
+                hashes[name].update(key)
                 t0 = time.perf_counter()
                 _call(run, "process", run.estimator.process, ev)
                 dt = time.perf_counter() - t0
