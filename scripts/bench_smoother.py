@@ -30,6 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # range_isam_example beside it
 
 from rosam.config import Config, merge
+from rosam.core.events import OdometryEvent
 from rosam.core.source import EstimatorContext
 from rosam.metrics import ate, run_metrics
 from rosam.runner import run_estimators
@@ -191,22 +192,30 @@ def bench_factor(args):
         print(f"{name:46s} linearize {1e6 * (t1 - t0) / len(fs):6.2f} us, error {1e6 * (t2 - t1) / len(fs):6.2f} us")
 
 
-def timed_process(spec: str, overrides: dict | None = None):
+def timed_process(spec: str, overrides: dict | None = None, estimates: bool = False):
     """rosam over ``spec`` (events read first), every process() call timed: (smoother,
-    per-call wall s, per-call CPU s of this thread, calls that ran a window update)."""
+    per-call wall s, per-call CPU s of this thread, calls that ran a window update).
+    ``estimates``: estimate() after each odometry event as well, its CPU time left in
+    ``timed_process.estimate_cpu`` (the newest pose's marginal is computed there)."""
     cfg = Config()
     src = open_source(spec, cfg)
     events = list(src)
     sm = Smoother(merge(cfg.rosam, overrides or {}), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
     wall, cpu, upd = np.zeros(len(events)), np.zeros(len(events)), np.zeros(len(events), bool)
     process, extra = sm.process, sm.stats.extra
+    est_cpu = 0.0
     for n, ev in enumerate(events):
         u = extra["updates"]
         w0, c0 = time.perf_counter(), time.thread_time()
         process(ev)
         cpu[n], wall[n] = time.thread_time() - c0, time.perf_counter() - w0
         upd[n] = extra["updates"] != u
+        if estimates and isinstance(ev, OdometryEvent):  # as the runner asks: after each odometry event
+            c0 = time.thread_time()
+            sm.estimate()
+            est_cpu += time.thread_time() - c0
     sm.finish()
+    timed_process.estimate_cpu = est_cpu
     return src, sm, wall, cpu, upd
 
 
@@ -280,7 +289,8 @@ def whole_run(spec: str):
 
 def bench_hot(args):
     from range_isam_example import run_example
-    src, sm, wall, cpu, upd = timed_process(args.source)
+    src, sm, wall, cpu, upd = timed_process(args.source, estimates=True)
+    e_cpu = timed_process.estimate_cpu
     m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
     ops = floor_stream(args.source)
     f_cpu, f_wall = replay(ops, Config().rosam)
@@ -292,6 +302,7 @@ def bench_hot(args):
     r_cpu, r_wall = float(cpu.sum()), float(wall.sum())
     print(f"{args.source} without refine: wall and CPU time of this thread (CPU is the figure on a shared machine)")
     print(f"  rosam process() total          wall {r_wall:6.2f} s  CPU {r_cpu:6.2f} s   (final ATE {m_online:.3f} m)")
+    print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {e_cpu:6.2f} s")
     print(f"  gtsam-alone floor (replay)     wall {f_wall:6.2f} s  CPU {f_cpu:6.2f} s   ({sum(o[0] == 'update' for o in ops)} updates)")
     print(f"  GTSAM RangeISAMExample port    wall {ex_wall:6.2f} s  CPU {ex_cpu:6.2f} s   (ATE {ex_ate:.3f} m)")
     print(f"  rosam / floor                  wall {r_wall / f_wall:6.2f}    CPU {r_cpu / f_cpu:6.2f}     (target <= 1.5)")

@@ -115,3 +115,37 @@ def test_the_ekf_on_plaza2_does_not_depend_on_the_start_heading():
             assert other[key] is None, key
             continue
         assert abs(base[key] - other[key]) <= TOLERANCE_M["ekf"], (key, base[key], other[key])
+
+
+@pytest.mark.parametrize("spec", ["sim:nlos?seed=0&duration_s=120", "sim:rangeonly?seed=1&duration_s=40"])
+def test_how_often_estimates_are_read_does_not_change_them(spec):
+    """Estimates are built when asked (the smoother's newest marginal; live reads them at
+    display rate), so a caller reading one after every event and one reading every 7th get
+    the same estimates at the events both read, and the same final trajectory."""
+    from rosam.core.source import EstimatorContext
+    from rosam.estimators import make_estimator
+
+    cfg = load_config()
+    src = open_source(spec, cfg)
+    events = list(src)
+    for name in _names(["ekf", "rosam"]):
+        out = []
+        for every in (1, 7):
+            est = make_estimator(name, cfg, EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+            seen = []
+            for n, ev in enumerate(events):
+                est.process(ev)
+                if n % every == 0:
+                    e = est.estimate()
+                    if n % 7 == 0 and e is not None:
+                        seen.append((n, e))
+            est.finish()
+            out.append((est.final_trajectory().poses, seen))
+        (pa, sa), (pb, sb) = out
+        assert np.array_equal(pa, pb), name
+        assert [n for n, _ in sa] == [n for n, _ in sb], name
+        for (n, ea), (_, eb) in zip(sa, sb):
+            assert np.array_equal(ea.pose, eb.pose), (name, n)
+            assert np.array_equal(ea.cov, eb.cov), (name, n)
+            for k in ea.anchors:
+                assert np.array_equal(ea.anchors[k].xy, eb.anchors[k].xy), (name, n, k)
