@@ -2,6 +2,8 @@
 import json
 import math
 
+import numpy as np
+
 import pytest
 
 from rosam.config import load_config
@@ -139,3 +141,25 @@ def test_pyfg_goats_well_formed_with_truth(spec):
     n_odom, n_range = _check_well_formed(src)
     assert n_odom > 0 and n_range > 0 and not src.problems
     assert src.meta.ground_truth is not None and src.meta.ground_truth.anchors
+
+
+def test_plaza_truth_read_from_the_cache_equals_the_mat_file(tmp_path, monkeypatch):
+    """The .mat arrays kept in the user's cache are the file's, and a cache that cannot be
+    written or read is only a slower start."""
+    from scipy.io import loadmat
+
+    from rosam.sources import plaza
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    mat = plaza.plaza_data_dir() / "Plaza2_.mat"
+    raw = loadmat(mat)
+    first = plaza._read_mat(mat)   # reads the file, keeps the arrays
+    assert plaza._cache_file(mat).exists()
+    second = plaza._read_mat(mat)  # from the cache
+    for k in plaza.MAT_ARRAYS:
+        assert np.array_equal(first[k], raw[k]) and np.array_equal(second[k], raw[k]), k
+    for damaged in (b"truncated", plaza._cache_file(mat).read_bytes()[:200]):  # read around
+        plaza._cache_file(mat).write_bytes(damaged)
+        assert np.array_equal(plaza._read_mat(mat)["GT"], raw["GT"])
+    monkeypatch.setenv("XDG_CACHE_HOME", "/proc/no-such-dir")  # unwritable
+    assert np.array_equal(plaza._read_mat(mat)["DRp"], raw["DRp"])

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import heapq
 import importlib.util
+import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -39,15 +41,49 @@ def plaza_data_dir() -> Path:
     return d
 
 
-def _load(name: str):
+MAT_ARRAYS = ("GT", "TL", "DRp")
+
+
+def _cache_file(mat: Path) -> Path:
+    """Where the arrays read from ``mat`` are kept: named by the file's size and time, so a
+    reinstalled wheel is read afresh."""
+    st = mat.stat()
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rosam"
+    return root / f"{mat.stem}-{st.st_size}-{st.st_mtime_ns}.npz"
+
+
+def _read_mat(mat: Path) -> dict:
+    """GT, TL and DRp of a Plaza .mat file. Importing scipy.io takes longer than a whole
+    Plaza run's start-up otherwise, so the arrays are kept in the user's cache after the
+    first read (numpy's own format; any failure to keep them only costs the next read)."""
+    cache = _cache_file(mat)
+    try:
+        with np.load(cache) as z:
+            return {k: z[k] for k in MAT_ARRAYS}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # absent or damaged
+        pass
     from scipy.io import loadmat
 
+    raw = loadmat(mat)
+    arrays = {k: np.asarray(raw[k], dtype=float) for k in MAT_ARRAYS}
+    tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp")
+    try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, cache)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+    return arrays
+
+
+def _load(name: str):
     d = plaza_data_dir()
     try:
         dr = np.loadtxt(d / f"{name}_DR.txt", ndmin=2)
         td = np.loadtxt(d / f"{name}_TD.txt", ndmin=2)
-        mat = loadmat(d / f"{name}_.mat")
-    except (OSError, ValueError) as e:
+        mat = _read_mat(d / f"{name}_.mat")
+    except (OSError, ValueError, KeyError) as e:
         raise SourceError(f"cannot read the {name} log in {d}: {e}") from None
     return dr, td, mat
 
