@@ -50,7 +50,7 @@ class Increment:
         # T = A * B: Sigma_T = Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B (right perturbations).
         J = np.array([[c, s, s * x - c * y], [-s, c, c * x + s * y], [0.0, 0.0, 1.0]])
         self.cov = J @ self.cov @ J.T + step_cov
-        px, py, pth = self.pose
+        px, py, pth = self.pose.tolist()  # floats: unpacking an ndarray costs more than the maths
         ca, sa = math.cos(pth), math.sin(pth)
         self.pose = np.array([px + ca * x - sa * y, py + sa * x + ca * y, (pth + th + math.pi) % (2.0 * math.pi) - math.pi])
         self.distance += math.hypot(x, y)

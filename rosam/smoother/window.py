@@ -100,7 +100,7 @@ class Window:
     def add_keyframe(self, rec: BetweenRecord) -> None:
         self.betweens.append(rec)
         self._new["graph"].add(between(rec))
-        self._new["values"].insert(X(rec.j), gtsam.Pose2(*self.track.kf_pose[rec.j]))
+        self._new["values"].insert(X(rec.j), gtsam.Pose2(*self.track.kf_pose[rec.j].tolist()))
         self._new["stamps"][X(rec.j)] = self.track.kf_t[rec.j]
 
     def add_range(self, rec: RangeRecord) -> None:
