@@ -1,5 +1,5 @@
 import sys
 
-from rosam.cli import main
+from rosam.cli import console
 
-sys.exit(main())
+sys.exit(console())

@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
 from rosam.core.errors import RosamError
 
 COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device", "bench", "tune"]
+# One-shot commands that have written and closed everything when they return: the console
+# script ends them without the interpreter's teardown (freeing every object of the run, about
+# 75 ms of a 1.6 s `rosam run plaza2`), as mypy does. Not live, sim-device, bench or tune:
+# their threads, pools and clusters are shut down by that teardown.
+QUICK_EXIT = {"compare", "run", "export", "sources", "calibrate"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,12 +35,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def console() -> int:
+    """The `rosam` console script and `python -m rosam`."""
+    return main(quick_exit=True)
+
+
+def main(argv: list[str] | None = None, quick_exit: bool = False) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    code = _run(args)
+    if quick_exit and args.command in QUICK_EXIT:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except OSError:  # a closed pipe: nothing left to say
+            pass
+        os._exit(code)
+    return code
+
+
+def _run(args) -> int:
     # SIGTERM (a timeout, a scheduler) ends a run like Ctrl-C: what was read is kept and
     # written. `live` and `sim-device` install their own handlers over this one.
     signal.signal(signal.SIGTERM, _interrupt)
@@ -55,4 +78,4 @@ def _interrupt(*_):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())
