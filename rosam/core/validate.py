@@ -35,11 +35,20 @@ class EventLimits:
 
 
 DEFAULT_LIMITS = EventLimits()
+# What an estimator checks on its own: no plausibility limits, which are the stream's
+# ``[input]`` settings (the runner applies them) and which the estimator does not know.
+NO_LIMITS = EventLimits(max_range_m=math.inf, max_odom_distance_m=math.inf, max_odom_turn_rad=math.inf,
+                        max_time_s=math.inf, drop_duplicates=False)
 
 
 def is_number(value) -> bool:
     """A real number: int or float, never a bool (JSON `true`) or a string ("4.2")."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return type(value) is float or (isinstance(value, (int, float)) and not isinstance(value, bool))
+
+
+def _finite(v) -> bool:
+    # a plain float first: the every-event case of the per-event checks
+    return math.isfinite(v) if type(v) is float else is_number(v) and math.isfinite(v)
 
 
 def number(value, what: str) -> float:
@@ -55,7 +64,7 @@ def event_problem(ev, limits: EventLimits = DEFAULT_LIMITS) -> tuple[str, str] |
     counters of ``Problems``; messages say what was dropped and why."""
     if not isinstance(ev, (RangeEvent, OdometryEvent)):
         return "unknown event", f"dropped an event of type {type(ev).__name__}"
-    if not is_number(ev.t) or not math.isfinite(ev.t):
+    if not _finite(ev.t):
         return "non-finite time", f"dropped an event with time {ev.t!r}"
     if abs(ev.t) > limits.max_time_s:
         return "implausible time", f"dropped an event at t={ev.t!r} (|t| > input.max_time_s = {limits.max_time_s:g})"
@@ -67,7 +76,7 @@ def event_problem(ev, limits: EventLimits = DEFAULT_LIMITS) -> tuple[str, str] |
 def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | None:
     if not isinstance(ev.anchor, str) or not ev.anchor.strip():
         return "invalid anchor id", f"dropped a range at t={ev.t:.3f} with anchor id {ev.anchor!r}"
-    if not is_number(ev.range) or not math.isfinite(ev.range) or ev.range < 0.0:
+    if not _finite(ev.range) or ev.range < 0.0:
         return "invalid range", f"dropped range {ev.range!r} to anchor {ev.anchor} at t={ev.t:.3f}"
     if ev.range > limits.max_range_m:
         return "implausible range", (f"dropped range {ev.range:g} m to anchor {ev.anchor} at t={ev.t:.3f} "
@@ -76,8 +85,7 @@ def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | Non
 
 
 def _odometry_problem(ev: OdometryEvent, limits: EventLimits) -> tuple[str, str] | None:
-    parts = (ev.dx, ev.dy, ev.dtheta)
-    if not all(is_number(v) and math.isfinite(v) for v in parts):
+    if not (_finite(ev.dx) and _finite(ev.dy) and _finite(ev.dtheta)):
         return "invalid odometry", (f"dropped odometry at t={ev.t:.3f} with a non-finite or non-numeric "
                                     f"value ({ev.dx!r}, {ev.dy!r}, {ev.dtheta!r})")
     if ev.cov is not None and not _covariance_ok(ev.cov):
@@ -108,7 +116,14 @@ def _covariance_ok(cov) -> bool:
 def range_sigma_problem(ev: RangeEvent) -> bool:
     """A range's own sigma that cannot be used (non-numeric, non-finite or not positive)."""
     s = ev.sigma
-    return s is not None and not (is_number(s) and math.isfinite(s) and s > 0.0)
+    return s is not None and not (_finite(s) and s > 0.0)
+
+
+def usable(ev) -> bool:
+    """Whether an estimator can use ``ev`` at all (types, finite values, a range >= 0 and its
+    own sigma, if any, positive): the check an estimator runs per event for callers that feed
+    it without the stream guard. ``event_problem`` without the plausibility limits."""
+    return event_problem(ev, NO_LIMITS) is None and not (type(ev) is RangeEvent and range_sigma_problem(ev))
 
 
 class DuplicateFilter:
@@ -127,10 +142,6 @@ class DuplicateFilter:
             return True
         self._keys.add(key)
         return False
-
-
-def _finite(v) -> bool:
-    return is_number(v) and math.isfinite(v)
 
 
 def pose_problem(pose) -> str | None:

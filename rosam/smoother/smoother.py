@@ -24,9 +24,10 @@ import math
 import numpy as np
 
 from rosam.core.estimator import Estimate, EstimatorStats, RangeCalibration
-from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.events import Event
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory
+from rosam.core.validate import usable
 
 from .anchors import Anchors
 from .config import SmootherConfig
@@ -35,18 +36,6 @@ from .refine import refine_log
 from .startup import CalibrationHold, StartHold, Startup
 from .track import Track
 from .window import SOLVER_ERRORS, Window
-
-
-def _valid(ev) -> bool:
-    if not math.isfinite(ev.t):
-        return False
-    if isinstance(ev, OdometryEvent):
-        return math.isfinite(ev.dx) and math.isfinite(ev.dy) and math.isfinite(ev.dtheta) and (
-            ev.cov is None or bool(np.all(np.isfinite(ev.cov_matrix()))))
-    if isinstance(ev, RangeEvent):
-        return math.isfinite(ev.range) and ev.range >= 0.0 and (
-            ev.sigma is None or (math.isfinite(ev.sigma) and ev.sigma > 0.0))
-    return False
 
 
 class Smoother:
@@ -81,7 +70,7 @@ class Smoother:
         if self._t_last is not None and event.t < self._t_last:
             self.stats.events_dropped += 1
             return
-        if not _valid(event):  # the runner's stream guard drops these; a direct caller may not
+        if not usable(event):  # the runner's stream guard drops these; a direct caller may not
             self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
             return
         try:
