@@ -2,12 +2,12 @@
 start from the ranges.
 
 The position comes from ranges to the known anchors (``StartFinder``: the shared robust
-multilateration), the heading from motion (``rosam.core.heading``: the direction the fixes
-move in against the odometry's own direction of travel). Ranges carry no heading, and a
-filter started far off in heading does not come back by linearised updates, so the hold
-lasts until the fixes have moved; the events held meanwhile are then replayed from the first
-fix. A robot that does not move within ``hold_max_s`` starts at the fix with an unknown
-heading.
+multilateration), the heading from motion (``rosam.core.heading``: the turn of the path
+dead-reckoned from the first fix that best explains the ranges measured along it). Ranges
+carry no heading, and a filter started far off in heading does not come back by linearised
+updates, so the hold lasts until the fixes have moved; the events held meanwhile are then
+replayed from the first fix. A robot that does not move within ``hold_max_s`` starts at the
+fix with an unknown heading.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ class StartHold:
     def __init__(self, known_xy: dict[str, tuple[float, float]], cfg: StartConfig, range_sigma: float):
         self.cfg = cfg
         self._finder = StartFinder(known_xy, window_s=cfg.window_s, range_sigma=range_sigma)
-        self._heading = HeadingFromMotion(cfg.heading_baseline_m)
+        self._heading = HeadingFromMotion(cfg.heading_baseline_m, range_sigma)
         self._first = None  # (t, StartFix)
         self._held: list[Event] = []
 
@@ -57,6 +57,8 @@ class StartHold:
                 self._first = (event.t, fix)
             return None
         self._held.append(event)
+        if event.anchor in self._finder.anchors and math.isfinite(event.range):
+            self._heading.add_range(self._finder.anchors[event.anchor], event.range)
         t0, fix0 = self._first
         found = self._heading.estimate(fix0.xy, fix0.cov, fix.xy, fix.cov) if fix is not None else None
         if found is None:

@@ -1,4 +1,4 @@
-"""Cost of anchor initialisation: one multilateration at batch sizes 50 and 150 (median of
+"""Cost of anchor initialisation: one multilateration (every hypothesis) at batch sizes 50 and 150 (median of
 repeats), and the online cost of AnchorInitializer.try_initialize over Plaza's first 120 s
 (called at every range until each beacon is fixed, as the smoother does).
 
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from rosam.smoother.anchor_fit import multilaterate
+from rosam.core.hypotheses import find_hypotheses
 from rosam.smoother.anchor_init import AnchorInitializer
 
 
@@ -22,7 +22,7 @@ def bench_multilaterate(n: int, repeats: int = 30) -> float:
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        multilaterate(path, r, 0.5)
+        find_hypotheses(path, r, 0.5)
         times.append(time.perf_counter() - t)
     return float(np.median(times))
 

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from rosam.smoother.anchor_fit import assess, mirror, multilaterate, path_axis
+from rosam.core.hypotheses import assess, find_hypotheses
+from rosam.core.multilateration import linear_solution, mirror, straightness
 from rosam.smoother.anchor_init import AnchorInitializer
 from rosam.smoother.config import AnchorInitConfig
 
@@ -48,13 +49,12 @@ def _feed(init, name, path, ranges, t0=0.0):
 def test_straight_line_keeps_both_mirror_hypotheses():
     rng = np.random.default_rng(0)
     path = _line()
-    hyps = multilaterate(path, _ranges(rng, path), 0.5)
+    hyps = find_hypotheses(path, _ranges(rng, path), 0.5)
     plausible, ambiguous = assess(hyps)
     assert ambiguous and len(plausible) == 2
     a, b = plausible[0].xy, plausible[1].xy
-    c, axis, straight = path_axis(path)
-    assert straight < 1e-6
-    assert np.allclose(mirror(a, c, axis), b, atol=1e-3)  # symmetric about the line
+    assert straightness(path) < 1e-6
+    assert np.allclose(mirror(a, path), b, atol=1e-3)  # symmetric about the line
     assert {round(a[1]), round(b[1])} == {7, -7}
     assert min(np.linalg.norm(a - ANCHOR), np.linalg.norm(b - ANCHOR)) < 0.3
     assert abs(plausible[0].cost - plausible[1].cost) < 1e-6
@@ -64,7 +64,7 @@ def test_straight_line_keeps_both_mirror_hypotheses():
 def test_bent_path_resolves(shape):
     rng = np.random.default_rng(1)
     path = shape()
-    plausible, ambiguous = assess(multilaterate(path, _ranges(rng, path), 0.5))
+    plausible, ambiguous = assess(find_hypotheses(path, _ranges(rng, path), 0.5))
     assert not ambiguous and len(plausible) == 1
     assert np.linalg.norm(plausible[0].xy - ANCHOR) < 0.3
     assert plausible[0].inlier_fraction > 0.95
@@ -78,14 +78,12 @@ def test_nlos_outliers_still_resolved(shape, seed):
     path = shape()
     r = _ranges(rng, path, noise=0.1, outlier_rate=0.05)
     r[rng.integers(0, len(r), 2)] += 3.0  # at least some outliers in every draw
-    plausible, ambiguous = assess(multilaterate(path, r, 0.5))
+    plausible, ambiguous = assess(find_hypotheses(path, r, 0.5))
     assert not ambiguous
     assert np.linalg.norm(plausible[0].xy - ANCHOR) < 0.5
 
 
 def test_linear_solution_matches_on_clean_data():
-    from rosam.smoother.anchor_fit import linear_solution
-
     path = _circle()
     r = np.linalg.norm(path - ANCHOR, axis=1)
     assert np.allclose(linear_solution(path, r), ANCHOR, atol=1e-6)
@@ -98,7 +96,7 @@ def test_covariance_is_finite_and_matches_scatter():
     path = _l_shape()
     est, covs = [], []
     for _ in range(60):
-        h = multilaterate(path, _ranges(rng, path, noise=0.3), 0.5)[0]
+        h = find_hypotheses(path, _ranges(rng, path, noise=0.3), 0.5)[0]
         est.append(h.xy)
         covs.append(h.cov)
     scatter = np.cov(np.array(est).T)
@@ -109,17 +107,17 @@ def test_covariance_is_finite_and_matches_scatter():
 
 def test_degenerate_inputs_give_nothing_not_nan():
     still = np.zeros((30, 2))
-    assert multilaterate(still, np.full(30, 10.0), 0.5) == []
-    assert multilaterate(np.zeros((2, 2)), np.ones(2), 0.5) == []
-    assert multilaterate(np.zeros((0, 2)), np.zeros(0), 0.5) == []
+    assert find_hypotheses(still, np.full(30, 10.0), 0.5) == []
+    assert find_hypotheses(np.zeros((2, 2)), np.ones(2), 0.5) == []
+    assert find_hypotheses(np.zeros((0, 2)), np.zeros(0), 0.5) == []
     path = _l_shape()
     r = np.linalg.norm(path - ANCHOR, axis=1)
     r[::7] = np.nan
     r[3] = -1.0
-    hyps = multilaterate(path, r, 0.5)
+    hyps = find_hypotheses(path, r, 0.5)
     assert hyps and all(np.all(np.isfinite(h.xy)) and np.all(np.isfinite(h.cov)) for h in hyps)
     # mismatched lengths: nothing, no exception
-    assert multilaterate(path, r[:-1], 0.5) == []
+    assert find_hypotheses(path, r[:-1], 0.5) == []
 
 
 def test_anchor_on_the_path_line_is_finite():
@@ -127,7 +125,7 @@ def test_anchor_on_the_path_line_is_finite():
     rng = np.random.default_rng(3)
     path = _line()
     anchor = np.array([30.0, 0.0])
-    hyps = multilaterate(path, _ranges(rng, path, anchor=anchor), 0.5)
+    hyps = find_hypotheses(path, _ranges(rng, path, anchor=anchor), 0.5)
     assert hyps and np.linalg.norm(hyps[0].xy - anchor) < 2.0
     assert np.all(np.isfinite(hyps[0].cov))
 
@@ -276,7 +274,7 @@ def test_module_does_not_import_gtsam():
     import subprocess
     import sys
 
-    code = ("import sys, rosam.smoother.anchor_init, rosam.smoother.anchor_fit, rosam.smoother.config; "
+    code = ("import sys, rosam.smoother.anchor_init, rosam.core.hypotheses, rosam.smoother.config; "
             "print('gtsam' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

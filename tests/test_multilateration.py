@@ -7,8 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from rosam.core.heading import HeadingFromMotion, heading_from_displacements
-from rosam.core.events import OdometryEvent
 from rosam.core.multilateration import mirror, multilaterate
 
 
@@ -75,15 +73,3 @@ def test_too_few_or_bad_points_give_none():
     assert multilaterate(np.zeros((3, 2)), np.ones(3)) is None
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     assert multilaterate(pts, np.array([1.0, np.nan, 1.0, 1.0])) is None
-
-
-def test_heading_from_motion_for_a_sideways_platform():
-    # The platform moves along its body y (left): the fixes move along the map's +x, so it
-    # started facing -y (heading -pi/2).
-    h = HeadingFromMotion(baseline_m=1.5)
-    for k in range(20):
-        h.add_odometry(OdometryEvent(0.1 * k, 0.0, 0.1, 0.0))
-    assert h.estimate([0.0, 0.0], 0.01 * np.eye(2), [1.0, 0.0], 0.01 * np.eye(2)) is None  # not far yet
-    heading, sigma = h.estimate([0.0, 0.0], 0.01 * np.eye(2), [2.0, 0.0], 0.01 * np.eye(2))
-    assert heading == pytest.approx(-0.5 * math.pi) and 0.05 <= sigma < 0.2
-    assert heading_from_displacements([0.0, 3.0], [0.0, 0.0]) == pytest.approx(0.5 * math.pi)  # no odometry

@@ -1,12 +1,17 @@
-"""The heading from motion: where a robot points, from position fixes that move and the
-odometry's own account of the same motion (numpy and math only).
+"""The heading from motion: where a robot pointed at its start, from its first metres of
+motion and the ranges measured on the way to known anchors (numpy and math only).
 
-Ranges fix positions, never a heading. Once the fixes have moved, the direction of their
-displacement in the map is the direction of travel; the odometry integrated over the same
-interval (in the frame of the first fix, heading 0 there) says in which direction the robot
-travelled relative to its own starting heading. Their difference is the starting heading,
-exact for any path shape (a curve, a sideways-moving platform, reversing), not only for a
-straight drive forwards.
+Ranges fix positions, never a heading. Once the robot has moved, the path dead-reckoned from
+the start position with heading 0 is the true path turned about the start by the unknown
+start heading; the turn that best explains the ranges to the known anchors is that heading.
+Every range counts (not only two position fixes), the sensor's lever arm is wherever the
+caller put it in the sensor positions, and it holds for any path shape (a curve, a
+sideways-moving platform, reversing). A robust (Cauchy) cost keeps a multipath range from
+turning the answer; a grid over the whole circle, then a finer one, finds its minimum
+without a start guess (the cost has a mirror-like second basin on short straight paths).
+
+One procedure for both estimators: the smoother turns its start-up window by it, the EKF's
+start hold (``HeadingFromMotion``) starts the filter with it.
 """
 from __future__ import annotations
 
@@ -17,39 +22,105 @@ import numpy as np
 from .se2 import integrate
 
 MIN_HEADING_SIGMA = 0.05  # rad: the odometry's own direction is not exact either
+COARSE_STEPS = 72  # 5 degree grid over the whole circle
+FINE_HALF_WIDTH = 0.1  # rad either side of the coarse minimum ...
+FINE_STEPS = 41  # ... in 0.005 rad steps
+POLISH_ITERATIONS = 20
 
 
 def wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def heading_from_displacements(map_displacement, body_displacement) -> float:
-    """Start heading that turns ``body_displacement`` (odometry, start frame) into
-    ``map_displacement`` (fixes)."""
-    own = math.atan2(body_displacement[1], body_displacement[0]) if np.any(body_displacement) else 0.0
-    return wrap(math.atan2(map_displacement[1], map_displacement[0]) - own)
+def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: float) -> tuple[float, float] | None:
+    """(start heading, its sigma) from ranges to known anchors: ``sensor_xy`` (N, 2) are
+    where they were measured, dead-reckoned with heading 0 at ``start_xy``; ``anchor_xy``
+    (N, 2) the anchor of each range. None with fewer than 3 ranges.
+
+    The grid turns the path about ``start_xy``; the polish then also lets the path shift, so
+    an error of the start fix (the pivot) does not turn into a heading error. The sigma is
+    the heading's marginal from the polish's normal equations (range noise only)."""
+    p = np.asarray(sensor_xy, dtype=float).reshape(-1, 2)
+    a = np.asarray(anchor_xy, dtype=float).reshape(-1, 2)
+    z = np.asarray(ranges, dtype=float).reshape(-1)
+    if len(z) < 3:
+        return None
+    s0 = np.asarray(start_xy, dtype=float)
+    rel = p - s0
+
+    def predicted(dth: float, shift) -> np.ndarray:
+        c, s = math.cos(dth), math.sin(dth)
+        return s0 + shift + np.column_stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]])
+
+    def cost(dth: float, shift=(0.0, 0.0)) -> float:
+        r = np.linalg.norm(predicted(dth, shift) - a, axis=1) - z
+        return float(np.sum(np.log1p((r / range_sigma) ** 2)))  # Cauchy: outliers bounded
+
+    best = min(np.linspace(-math.pi, math.pi, COARSE_STEPS, endpoint=False), key=cost)
+    best = float(min(best + np.linspace(-FINE_HALF_WIDTH, FINE_HALF_WIDTH, FINE_STEPS), key=cost))
+    x = np.array([best, 0.0, 0.0])  # heading, shift
+    H = np.eye(3)
+    for _ in range(POLISH_ITERATIONS):
+        q = predicted(x[0], x[1:])
+        d = np.maximum(np.linalg.norm(q - a, axis=1), 1e-6)
+        f = d - z
+        u = (q - a) / d[:, None]
+        turned = q - s0 - x[1:]  # R rel: its derivative in the heading is its perpendicular
+        J = np.column_stack([u[:, 0] * -turned[:, 1] + u[:, 1] * turned[:, 0], u])
+        w = 1.0 / (1.0 + (f / range_sigma) ** 2)
+        H = (J * w[:, None]).T @ J
+        try:
+            step = np.linalg.solve(H + 1e-9 * np.eye(3), -(J * w[:, None]).T @ f)
+        except np.linalg.LinAlgError:
+            break
+        x = x + step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    if not (np.all(np.isfinite(x)) and cost(x[0], x[1:]) <= cost(best)):
+        x = np.array([best, 0.0, 0.0])
+    try:
+        var = float(np.linalg.inv(H)[0, 0]) * range_sigma ** 2
+    except np.linalg.LinAlgError:
+        var = math.pi ** 2
+    sigma = math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi
+    return wrap(float(x[0])), min(sigma, math.pi)
 
 
 class HeadingFromMotion:
-    """Integrates odometry from the first fix and turns a later fix into the start heading.
+    """Collects odometry and ranges to known anchors from the first position fix on, and
+    turns them into the start heading once the fixes have moved ``baseline_m``.
 
-    ``baseline_m``: the fixes must have moved this far before their direction counts.
+    The odometry is integrated in the frame of the first fix (heading 0 there); each range
+    is kept with the position it was measured at in that frame.
     """
 
-    def __init__(self, baseline_m: float):
+    def __init__(self, baseline_m: float, range_sigma: float):
         self.baseline_m = baseline_m
+        self.range_sigma = range_sigma
         self._pose = np.zeros(3)  # odometry since the first fix, heading 0 there
+        self._at: list[np.ndarray] = []
+        self._anchor: list[tuple[float, float]] = []
+        self._range: list[float] = []
 
     def add_odometry(self, event) -> None:
         self._pose = integrate(self._pose, event)
 
+    def add_range(self, anchor_xy, range_m: float) -> None:
+        self._at.append(self._pose[:2].copy())
+        self._anchor.append((float(anchor_xy[0]), float(anchor_xy[1])))
+        self._range.append(float(range_m))
+
     def estimate(self, first_xy, first_cov, xy, cov) -> tuple[float, float] | None:
         """(heading at the first fix, its sigma) once the fixes are ``baseline_m`` apart."""
-        disp = np.asarray(xy, dtype=float) - np.asarray(first_xy, dtype=float)
-        chord = math.hypot(*disp)
+        first_xy = np.asarray(first_xy, dtype=float)
+        chord = math.hypot(*(np.asarray(xy, dtype=float) - first_xy))
         if chord < self.baseline_m:
             return None
-        heading = heading_from_displacements(disp, self._pose[:2])
-        # the direction of a chord of length L between two fixes of sigma s: ~ sqrt(2) s / L
+        found = heading_from_ranges(first_xy, first_xy + np.asarray(self._at).reshape(-1, 2), self._anchor,
+                                    self._range, self.range_sigma)
+        if found is None:
+            return None
+        # The turn is about the first fix, so its error turns the path too: a fix of sigma s
+        # seen from a chord of length L gives about s / L in heading (both fixes: sqrt(2) s / L).
         s = math.sqrt(max(float(np.trace(first_cov) + np.trace(cov)), 0.0) / 2.0)
-        return heading, max(2.0 * s / chord, MIN_HEADING_SIGMA)
+        return found[0], max(found[1], 2.0 * s / chord, MIN_HEADING_SIGMA)

@@ -1,7 +1,7 @@
 """The accumulating anchor initialiser: (robot position, range) pairs per anchor, and a robust
-multilateration (anchor_fit.py) once the batch can fix the anchor (enough ranges, a long
-enough baseline, the mirror image excluded, a tight fit). Its thresholds are
-``[rosam.anchor_init]`` (config.AnchorInitConfig). numpy and scipy only.
+multilateration (``rosam.core.hypotheses``) once the batch can fix the anchor (enough ranges,
+a long enough baseline, the mirror image excluded, a tight fit). Its thresholds are
+``[rosam.anchor_init]`` (config.AnchorInitConfig). numpy only.
 """
 from __future__ import annotations
 
@@ -11,11 +11,13 @@ from typing import Callable
 
 import numpy as np
 
-from .anchor_fit import assess, baseline_m, multilaterate, path_axis, scale_consider_cov, valley_extent
+from rosam.core.hypotheses import assess, find_hypotheses, scale_consider_cov, valley_extent
+from rosam.core.multilateration import baseline_m, straightness
+
 from .config import AnchorInitConfig
 
 _FORCE = 1 << 30  # new_since_solve value that forces the next try_initialize to solve
-_LOSS = "soft_l1"  # robust loss of every fit (scipy's name)
+_LOSS = "soft_l1"  # robust loss of every fit
 
 
 @dataclass
@@ -151,7 +153,7 @@ class AnchorInitializer:
 
     @staticmethod
     def _geometry(p: np.ndarray) -> tuple[float, float]:
-        return path_axis(p)[2], baseline_m(p)
+        return straightness(p), baseline_m(p)
 
     def _good(self, res: AnchorInit) -> bool:
         return res.fit_sigma_m <= self.cfg.max_sigma_m and res.inlier_fraction >= self.cfg.min_inlier_fraction
@@ -195,7 +197,7 @@ class AnchorInitializer:
         tr.solved_once, tr.new_since_solve = True, 0
         tr.geometry_at_solve = self._geometry(p)
         tr.interval = min(max(tr.interval, cfg.recompute_every / 1.5) * 1.5, cfg.max_backoff * cfg.recompute_every)
-        hyps = multilaterate(p, r, self.robust_scale_m, loss=_LOSS, seed=0)
+        hyps = find_hypotheses(p, r, self.robust_scale_m, loss=_LOSS, seed=0)
         plausible, ambiguous = assess(hyps, self.robust_scale_m, cfg.resolve_chi2)
         if not plausible:
             tr.reason = "no plausible fit yet"

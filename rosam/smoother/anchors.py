@@ -14,8 +14,9 @@ from collections import deque
 import numpy as np
 
 from rosam.core.estimator import AnchorEstimate, RangeCalibration
+from rosam.core.hypotheses import find_hypotheses
+from rosam.core.multilateration import robust_cost
 
-from .anchor_fit import multilaterate, robust_cost
 from .anchor_init import AnchorInitializer
 from .config import SmootherConfig
 from .graph import C, RangeRecord
@@ -207,7 +208,7 @@ class Anchors:
         r = np.maximum((np.array([x.z for x in recs]) - b) / sc, 0.0)
         self.stats.extra["anchor_rechecks"] = self.stats.extra.get("anchor_rechecks", 0) + 1
         scale = self.cfg.range.sigma
-        hyps = multilaterate(pos, r, scale)
+        hyps = find_hypotheses(pos, r, scale)
         if not hyps:
             return False
         h = hyps[0]

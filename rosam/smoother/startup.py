@@ -2,7 +2,8 @@
 
 * ``StartHold``: no start pose but 3+ known anchors (live among surveyed anchors): the frame is
   the anchors', so events are held until the first ranges fix the start position
-  (``StartFinder``); the heading is found from the first metres of motion (``find_heading``).
+  (``StartFinder``); the heading is found from the first metres of motion (``find_heading``,
+  with ``rosam.core.heading``, the EKF's procedure too).
 * ``CalibrationHold``: the range calibration held at its prior mean while the start-up path
   is nearly straight (along a line scale and offset trade against the anchors' distances),
   released by removing the hold factors once the path bends.
@@ -19,10 +20,12 @@ import gtsam
 import numpy as np
 
 from rosam.core.events import Event, RangeEvent
+from rosam.core.heading import heading_from_ranges
+from rosam.core.hypotheses import find_hypotheses
+from rosam.core.multilateration import straightness
 from rosam.core.trilateration import StartFinder
 
 from . import factors as F
-from .anchor_fit import multilaterate, path_axis
 from .graph import L, adopt, full_graph, levenberg_marquardt
 from .window import SOLVER_ERRORS
 
@@ -68,30 +71,15 @@ class StartHold:
 
 def find_heading(track, log, anchors, range_sigma: float) -> float | None:
     """The start-up window was dead-reckoned with heading 0 from the fixed position: the
-    heading that best explains its ranges to known anchors (a robust grid search, then finer),
-    applied as a rotation of the window (and of anchors fixed from it) about the start."""
+    heading that best explains its ranges to known anchors (``rosam.core.heading``), applied
+    as a rotation of the window (and of anchors fixed from it) about the start."""
     known = [r for r in log.ranges if r.anchor in anchors.known]
     if len(known) < 3:
         return None
-    P = track.kf_pose.array()
-    k = np.array([r.k for r in known])
-    off = np.array([r.offset for r in known])
-    z = np.array([r.z for r in known])
     A = np.array([[anchors.known[r.anchor].x, anchors.known[r.anchor].y] for r in known])
     s0 = track.start[:2]
-    rel = P[k, :2] - s0
-
-    def cost(dth):
-        c, s_ = math.cos(dth), math.sin(dth)
-        th = P[k, 2] + dth
-        px = s0[0] + c * rel[:, 0] - s_ * rel[:, 1] + np.cos(th) * off[:, 0] - np.sin(th) * off[:, 1]
-        py = s0[1] + s_ * rel[:, 0] + c * rel[:, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]
-        r = np.hypot(px - A[:, 0], py - A[:, 1]) - z
-        return float(np.sum(np.log1p((r / range_sigma) ** 2)))  # Cauchy: outliers bounded
-
-    grid = np.linspace(-math.pi, math.pi, 72, endpoint=False)
-    best = min(grid, key=cost)
-    best = min(best + np.linspace(-0.1, 0.1, 41), key=cost)
+    best = heading_from_ranges(s0, track.sensor_positions(known), A, np.array([r.z for r in known]), range_sigma)[0]
+    P = track.kf_pose.array()
     c, s_ = math.cos(best), math.sin(best)
     Rm = np.array([[c, -s_], [s_, c]])
     P[:, :2] = s0 + (P[:, :2] - s0) @ Rm.T
@@ -119,7 +107,7 @@ class CalibrationHold:
         if not (self.calibrate and thr > 0):
             return True
         P = track.kf_pose.array()[:, :2]
-        return (path_axis(P)[2] if len(P) >= 3 else 0.0) >= thr
+        return (straightness(P) if len(P) >= 3 else 0.0) >= thr
 
     def cov(self) -> np.ndarray:
         return np.eye(2) * self.cfg.calib_hold_sigma ** 2
@@ -214,7 +202,7 @@ class Startup:
             v = gtsam.Values(values)
             for a in unknown:
                 _, xy, r = an.init.batch(a)
-                hyps = multilaterate(xy, np.maximum(r - b0, 0.0), self.cfg.range.sigma) if len(r) else []
+                hyps = find_hypotheses(xy, np.maximum(r - b0, 0.0), self.cfg.range.sigma) if len(r) else []
                 if not hyps:
                     break
                 v.update(L(an.index[a]), np.asarray(hyps[0].xy, dtype=float))
