@@ -20,16 +20,13 @@ import math
 import numpy as np
 
 from .se2 import integrate
+from .trajectory import wrap_angle
 
 MIN_HEADING_SIGMA = 0.05  # rad: the odometry's own direction is not exact either
 COARSE_STEPS = 72  # 5 degree grid over the whole circle
 FINE_HALF_WIDTH = 0.1  # rad either side of the coarse minimum ...
 FINE_STEPS = 41  # ... in 0.005 rad steps
 POLISH_ITERATIONS = 20
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: float) -> tuple[float, float] | None:
@@ -83,7 +80,7 @@ def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: flo
     except np.linalg.LinAlgError:
         var = math.pi ** 2
     sigma = math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi
-    return wrap(float(x[0])), min(sigma, math.pi)
+    return float(wrap_angle(x[0])), min(sigma, math.pi)
 
 
 class HeadingFromMotion:

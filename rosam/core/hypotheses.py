@@ -123,14 +123,11 @@ def _minima(starts, p, r, scale, loss, inlier_k, merge_radius, max_hypotheses):
     x = x[np.all(np.isfinite(x), axis=1)]
     if len(x) == 0:
         return []
-    cost = robust_cost(residuals(x, p, r), scale, loss)
-    keep = _distinct(x, np.argsort(cost), merge_radius, max_hypotheses)
-    # Undamped: the Levenberg damping that keeps the search stable also crawls along the long
-    # valley of a nearly straight path. A polish that made a fit worse is not taken.
-    polished = irls(x[keep], p, r, scale, loss, iterations=POLISH_ITERATIONS, damping=0.0, step_tol=POLISH_STEP_TOL_M)
-    worse = ~np.all(np.isfinite(polished), axis=1)
-    worse[~worse] = robust_cost(residuals(polished[~worse], p, r), scale, loss) > cost[keep][~worse]
-    polished[worse] = x[keep][worse]
+    keep = _distinct(x, np.argsort(robust_cost(residuals(x, p, r), scale, loss)), merge_radius, max_hypotheses)
+    # Undamped (the Levenberg damping that keeps the search stable crawls along the long
+    # valley of a nearly straight path), each step halved until the cost does not rise.
+    polished = irls(x[keep], p, r, scale, loss, iterations=POLISH_ITERATIONS, damping=0.0,
+                    step_tol=POLISH_STEP_TOL_M, monotone=True)
     hyps = [_hypothesis(xy, p, r, scale, loss, inlier_k) for xy in polished]
     hyps.sort(key=lambda h: h.cost)
     # Polishing can bring two minima together: merge again.

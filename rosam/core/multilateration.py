@@ -145,11 +145,13 @@ def linear_solution(points, distances) -> np.ndarray | None:
 # ------------------------------------------------------------------ refinement
 
 def irls(starts, points, distances, scale: float, loss: str = "soft_l1", *, iterations: int = 25,
-         damping: float = 1e-3, step_tol: float = 1e-4) -> np.ndarray:
+         damping: float = 1e-3, step_tol: float = 1e-4, monotone: bool = False) -> np.ndarray:
     """Robust Gauss-Newton (iteratively reweighted least squares) from K starts (K, 2) at
     once, Levenberg-damped by ``damping`` times the normal matrix's trace; stops when every
     step is below ``step_tol``. Two unknowns per start, so a closed-form 2x2 solve each. A
-    start left with fewer than 3 weighted ranges stays where it is (it is not a fit)."""
+    start left with fewer than 3 weighted ranges stays where it is (it is not a fit).
+    ``monotone``: each step is halved until the robust cost does not rise (the polish: an
+    undamped step is fast along a long flat valley but may overshoot)."""
     x = np.array(starts, dtype=float).reshape(-1, 2)
     cap = max(float(distances.max()), 1.0)
     for _ in range(iterations):
@@ -168,10 +170,27 @@ def irls(starts, points, distances, scale: float, loss: str = "soft_l1", *, iter
         step[np.count_nonzero(w, axis=1) < 3] = 0.0
         # Cap the step: far from the minimum a range-only Gauss-Newton step can overshoot.
         n = np.linalg.norm(step, axis=1)
-        x = x - step * np.minimum(1.0, cap / np.maximum(n, 1e-12))[:, None]
+        step = step * np.minimum(1.0, cap / np.maximum(n, 1e-12))[:, None]
+        if monotone:
+            step = _descending(x, step, points, distances, scale, loss, robust_cost(f, scale, loss))
+            n = np.where(np.any(step, axis=1), n, 0.0)  # no descent left: converged
+        x = x - step
         if np.all(n < step_tol):
             break
     return x
+
+
+def _descending(x, step, points, distances, scale, loss, cost, halvings: int = 12) -> np.ndarray:
+    """``step`` halved per start until the cost at ``x - step`` is not above ``cost``; zero
+    where no halving gets there."""
+    t = np.ones(len(x))
+    ok = np.zeros(len(x), dtype=bool)
+    for _ in range(halvings):
+        ok = robust_cost(residuals(x - t[:, None] * step, points, distances), scale, loss) <= cost
+        if ok.all():
+            break
+        t = np.where(ok, t, 0.5 * t)
+    return step * np.where(ok, t, 0.0)[:, None]
 
 
 def normal_matrix(xy, points, mask) -> np.ndarray:
