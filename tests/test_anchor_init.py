@@ -1,4 +1,6 @@
-"""Anchor initialisation from data alone, on crafted geometries and on the real Plaza logs."""
+"""Anchor initialisation from data alone: the multi-hypothesis fit (rosam.core.hypotheses) on
+crafted geometries, and the accumulating initialiser (rosam.smoother.anchor_init) on them and on
+the real Plaza logs."""
 from __future__ import annotations
 
 import math

@@ -34,7 +34,10 @@ from .multilateration import (LOSSES, MAX_VAR, baseline_m, covariance, irls, lin
                               normal_matrix, residuals, robust_cost)
 
 POLISH_ITERATIONS = 50
-POLISH_STEP_TOL_M = 1e-9
+# The polish stops as scipy.optimize.least_squares (the polish before) did by default: a step
+# or a relative cost decrease below 1e-8 (the step in metres, for anchors tens of metres off).
+POLISH_STEP_TOL_M = 1e-7
+POLISH_COST_TOL = 1e-8
 
 
 @dataclass
@@ -127,7 +130,7 @@ def _minima(starts, p, r, scale, loss, inlier_k, merge_radius, max_hypotheses):
     # Undamped (the Levenberg damping that keeps the search stable crawls along the long
     # valley of a nearly straight path), each step halved until the cost does not rise.
     polished = irls(x[keep], p, r, scale, loss, iterations=POLISH_ITERATIONS, damping=0.0,
-                    step_tol=POLISH_STEP_TOL_M, monotone=True)
+                    step_tol=POLISH_STEP_TOL_M, monotone=True, cost_tol=POLISH_COST_TOL)
     hyps = [_hypothesis(xy, p, r, scale, loss, inlier_k) for xy in polished]
     hyps.sort(key=lambda h: h.cost)
     # Polishing can bring two minima together: merge again.

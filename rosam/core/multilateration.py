@@ -145,13 +145,15 @@ def linear_solution(points, distances) -> np.ndarray | None:
 # ------------------------------------------------------------------ refinement
 
 def irls(starts, points, distances, scale: float, loss: str = "soft_l1", *, iterations: int = 25,
-         damping: float = 1e-3, step_tol: float = 1e-4, monotone: bool = False) -> np.ndarray:
+         damping: float = 1e-3, step_tol: float = 1e-4, monotone: bool = False,
+         cost_tol: float = 0.0) -> np.ndarray:
     """Robust Gauss-Newton (iteratively reweighted least squares) from K starts (K, 2) at
     once, Levenberg-damped by ``damping`` times the normal matrix's trace; stops when every
     step is below ``step_tol``. Two unknowns per start, so a closed-form 2x2 solve each. A
     start left with fewer than 3 weighted ranges stays where it is (it is not a fit).
     ``monotone``: each step is halved until the robust cost does not rise (the polish: an
-    undamped step is fast along a long flat valley but may overshoot)."""
+    undamped step is fast along a long flat valley but may overshoot); a start also stops
+    once its cost falls by no more than ``cost_tol`` (relative) in a step."""
     x = np.array(starts, dtype=float).reshape(-1, 2)
     cap = max(float(distances.max()), 1.0)
     for _ in range(iterations):
@@ -172,25 +174,26 @@ def irls(starts, points, distances, scale: float, loss: str = "soft_l1", *, iter
         n = np.linalg.norm(step, axis=1)
         step = step * np.minimum(1.0, cap / np.maximum(n, 1e-12))[:, None]
         if monotone:
-            step = _descending(x, step, points, distances, scale, loss, robust_cost(f, scale, loss))
-            n = np.where(np.any(step, axis=1), n, 0.0)  # no descent left: converged
+            cost = robust_cost(f, scale, loss)
+            step, new = _descending(x, step, points, distances, scale, loss, cost)
+            n = np.where(cost - new > cost_tol * cost, n, 0.0)  # no descent left: converged
         x = x - step
         if np.all(n < step_tol):
             break
     return x
 
 
-def _descending(x, step, points, distances, scale, loss, cost, halvings: int = 12) -> np.ndarray:
-    """``step`` halved per start until the cost at ``x - step`` is not above ``cost``; zero
-    where no halving gets there."""
+def _descending(x, step, points, distances, scale, loss, cost, halvings: int = 12):
+    """(``step`` halved per start until the cost at ``x - step`` is not above ``cost``, zero
+    where no halving gets there; the cost after it)."""
     t = np.ones(len(x))
-    ok = np.zeros(len(x), dtype=bool)
     for _ in range(halvings):
-        ok = robust_cost(residuals(x - t[:, None] * step, points, distances), scale, loss) <= cost
+        new = robust_cost(residuals(x - t[:, None] * step, points, distances), scale, loss)
+        ok = new <= cost
         if ok.all():
             break
         t = np.where(ok, t, 0.5 * t)
-    return step * np.where(ok, t, 0.0)[:, None]
+    return step * np.where(ok, t, 0.0)[:, None], np.where(ok, new, cost)
 
 
 def normal_matrix(xy, points, mask) -> np.ndarray:
