@@ -118,19 +118,25 @@ def _streams(seed: int) -> dict[str, np.random.Generator]:
     return {k: np.random.default_rng(c) for k, c in zip(kinds, children)}
 
 
+def field_y(cfg: SimConfig) -> float:
+    """The field's extent along y: ``field_size_y``, or ``field_size`` (a square field)."""
+    return cfg.field_size_y if cfg.field_size_y > 0 else cfg.field_size
+
+
 def anchor_layout(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
-    n, f = cfg.n_anchors, cfg.field_size
+    n, f, fy = cfg.n_anchors, cfg.field_size, field_y(cfg)
     if cfg.layout == "grid":
         side = math.ceil(math.sqrt(n))
         g = np.linspace(0.0, f, side) if side > 1 else np.array([f / 2.0])
-        gx, gy = np.meshgrid(g, g)
+        gy = np.linspace(0.0, fy, side) if side > 1 else np.array([fy / 2.0])
+        gx, gy = np.meshgrid(g, gy)
         return np.column_stack([gx.ravel(), gy.ravel()])[:n]
     if cfg.layout == "random":
-        return rng.uniform(0.0, f, size=(n, 2))
+        return rng.uniform(0.0, f if fy == f else np.array([f, fy]), size=(n, 2))
     # square: evenly spaced along the field's edge, starting at a corner (4 -> the corners)
     p = np.arange(n) * 4.0 / n
     side, frac = np.floor(p).astype(int), p - np.floor(p)
-    corners = np.array([[0, 0], [f, 0], [f, f], [0, f], [0, 0]], dtype=float)
+    corners = np.array([[0, 0], [f, 0], [f, fy], [0, fy], [0, 0]], dtype=float)
     pts = corners[side] + frac[:, None] * (corners[side + 1] - corners[side])
     if n == 4:  # the seed's order: (0,0) (5,0) (0,5) (5,5)
         pts = pts[[0, 1, 3, 2]]
@@ -144,7 +150,7 @@ class SimSource(Source):
         self.anchors = anchor_layout(cfg, rngs["layout"])
         self.anchor_ids = [str(i) for i in range(cfg.n_anchors)]
         poly = control_polygon(cfg.trajectory, cfg.field_size, cfg.margin, cfg.lanes, cfg.waypoints,
-                               rngs["path"])
+                               rngs["path"], field_y(cfg))
         self.path = self._timed_path(poly, cfg)
         n_odom = int(math.floor(cfg.duration_s * cfg.odom_rate + 1e-9)) + 1
         self._odom_t = np.arange(n_odom) / cfg.odom_rate

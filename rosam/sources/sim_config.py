@@ -25,10 +25,12 @@ class SimConfig:
     seed: int = knob(0, lo=0, hi=2**63 - 1)
     duration_s: float = knob(120.0, lo=0.0, lo_open=True, hi=1e7)
 
-    # anchors, placed in a square field [0, field_size]^2
+    # anchors, placed in the field [0, field_size] x [0, field_size_y]
     n_anchors: int = knob(4, lo=1, hi=1000)
     layout: str = knob("square", choices=LAYOUTS)  # square: evenly round the field's edge (4 -> corners); grid; random
-    field_size: float = knob(5.0, lo=0.0, lo_open=True, hi=1e5)  # m
+    field_size: float = knob(5.0, lo=0.0, lo_open=True, hi=1e5)  # m, along x
+    field_size_y: float = knob(0.0, lo=0.0, hi=1e5, why="the field's extent along y (m): a room is "
+                               "rarely square; 0: field_size (a square field)")
 
     # trajectory: the robot laps a closed path (see sim_paths.py)
     trajectory: str = knob("s", choices=TRAJECTORIES)  # s | zigzag | loop | lawnmower | random

@@ -18,50 +18,55 @@ FAMILIES = ("s", "zigzag", "loop", "lawnmower", "random")
 _STEP_M = 0.02  # arc-length resampling step
 
 
-def _lissajous_s(field: float, margin: float) -> np.ndarray:
+# Each family takes the field's extent along x (fx) and y (fy): a square field has fx == fy
+# and gives the very same polygon as before the field could be a rectangle.
+
+
+def _lissajous_s(fx: float, fy: float, margin: float) -> np.ndarray:
     """An S across the field and its mirror back (a 1:2 Lissajous figure-eight): it runs
     between the anchors and around every corner, so each anchor is seen from several sides
     (no mirror ambiguity) and the robot turns both ways (heading is observable)."""
     u = np.linspace(0.0, 2.0 * np.pi, 2000, endpoint=False)
-    c, a, b = field / 2.0, field / 2.0 + margin, field / 2.0 + margin / 2.0
-    return np.column_stack([c + a * np.sin(u), c + b * np.sin(2.0 * u)])
+    cx, cy, a, b = fx / 2.0, fy / 2.0, fx / 2.0 + margin, fy / 2.0 + margin / 2.0
+    return np.column_stack([cx + a * np.sin(u), cy + b * np.sin(2.0 * u)])
 
 
-def _zigzag(field: float, margin: float, teeth: int = 3) -> np.ndarray:
+def _zigzag(fx: float, fy: float, margin: float, teeth: int = 3) -> np.ndarray:
     """Zig-zag across the field, then back with the opposite phase (a braid)."""
     n = 2 * teeth + 1
-    x = np.linspace(-margin, field + margin, n)
-    lo, hi = -1.5 * margin, field + 1.5 * margin  # the spline reaches ~margin
+    x = np.linspace(-margin, fx + margin, n)
+    lo, hi = -1.5 * margin, fy + 1.5 * margin  # the spline reaches ~margin
     forward = np.column_stack([x, np.where(np.arange(n) % 2 == 0, lo, hi)])
     back = np.column_stack([x[::-1], np.where(np.arange(n) % 2 == 0, hi, lo)])
     return np.vstack([forward, back[1:-1]])
 
 
-def _loop(field: float, margin: float) -> np.ndarray:
+def _loop(fx: float, fy: float, margin: float) -> np.ndarray:
     """A rounded square (superellipse) round the field, clearing the corner anchors: each
     anchor is seen from every side."""
     u = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
-    c, a = field / 2.0, field / 2.0 + margin
+    cx, cy, ax, ay = fx / 2.0, fy / 2.0, fx / 2.0 + margin, fy / 2.0 + margin
     cu, su = np.cos(u), np.sin(u)
-    return np.column_stack([c + a * np.sign(cu) * np.sqrt(np.abs(cu)), c + a * np.sign(su) * np.sqrt(np.abs(su))])
+    return np.column_stack([cx + ax * np.sign(cu) * np.sqrt(np.abs(cu)), cy + ay * np.sign(su) * np.sqrt(np.abs(su))])
 
 
-def _lawnmower(field: float, margin: float, lanes: int) -> np.ndarray:
+def _lawnmower(fx: float, fy: float, margin: float, lanes: int) -> np.ndarray:
     """Back-and-forth lanes across the field, then back to the start along the outside.
     An even lane count makes the last lane end on the start side."""
     lanes = max(2, lanes if lanes > 0 else 6)
     lanes += lanes % 2
-    ys = np.linspace(0.0, field, lanes)
+    ys = np.linspace(0.0, fy, lanes)
     pts = []
     for i, y in enumerate(ys):
-        xs = (-margin, field + margin) if i % 2 == 0 else (field + margin, -margin)
+        xs = (-margin, fx + margin) if i % 2 == 0 else (fx + margin, -margin)
         pts += [(xs[0], y), (xs[1], y)]
-    pts += [(-2.0 * margin, field + margin / 2.0), (-2.0 * margin, -margin / 2.0)]
+    pts += [(-2.0 * margin, fy + margin / 2.0), (-2.0 * margin, -margin / 2.0)]
     return np.array(pts, dtype=float)
 
 
-def _random(field: float, margin: float, waypoints: int, rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform(-margin, field + margin, size=(max(3, waypoints), 2))
+def _random(fx: float, fy: float, margin: float, waypoints: int, rng: np.random.Generator) -> np.ndarray:
+    high = fx + margin if fx == fy else np.array([fx + margin, fy + margin])
+    return rng.uniform(-margin, high, size=(max(3, waypoints), 2))
 
 
 def _chaikin_closed(p: np.ndarray) -> np.ndarray:
@@ -75,17 +80,19 @@ def _chaikin_closed(p: np.ndarray) -> np.ndarray:
 
 
 def control_polygon(family: str, field: float, margin: float, lanes: int, waypoints: int,
-                    rng: np.random.Generator) -> np.ndarray:
+                    rng: np.random.Generator, field_y: float | None = None) -> np.ndarray:
+    """``field``: the extent along x; ``field_y`` along y (None: a square field)."""
+    fx, fy = field, field if field_y is None else field_y
     if family == "s":
-        return _lissajous_s(field, margin)
+        return _lissajous_s(fx, fy, margin)
     if family == "zigzag":
-        return _chaikin_closed(_zigzag(field, margin))
+        return _chaikin_closed(_zigzag(fx, fy, margin))
     if family == "loop":
-        return _loop(field, margin)
+        return _loop(fx, fy, margin)
     if family == "lawnmower":
-        return _chaikin_closed(_lawnmower(field, margin, lanes))
+        return _chaikin_closed(_lawnmower(fx, fy, margin, lanes))
     if family == "random":
-        return _chaikin_closed(_random(field, margin, waypoints, rng))
+        return _chaikin_closed(_random(fx, fy, margin, waypoints, rng))
     raise ValueError(f"unknown trajectory family '{family}'")
 
 

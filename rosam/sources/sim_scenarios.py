@@ -53,6 +53,16 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
                   "surveyed to 0.05 m on a 10 m square, 10 Hz per anchor, 0.05 m noise",
                   {"odometry": False, "known_anchors": True, "known_sigma": 0.05, "field_size": 10.0,
                    "margin": 1.5, "speed": 1.0, "range_rate": 10.0, "range_sigma": 0.05}),
+    # A stand-in for a DWM1001 kit in a room (the issue-10 live case): four anchors in the
+    # corners of a 12 x 9 m room (`rosam sim-device --format dwm1001` writes them at 2 m and
+    # the tag at 0.3 m), the tag walked round a figure-eight inside it at 0.8 m/s, the
+    # module's 10 Hz rounds, its typical noise, anchors as configured in the device.
+    "dwm1001": ("a DWM1001 kit stand-in: ranges only, no odometry, 4 anchors in the corners of a 12 x 9 m "
+                "room known to 0.05 m, a tag walked at 0.8 m/s on a figure-eight inside it, 2 laps, "
+                "10 Hz rounds, 0.08 m noise",
+                {"odometry": False, "known_anchors": True, "known_sigma": 0.05, "field_size": 12.0,
+                 "field_size_y": 9.0, "margin": 0.0, "speed": 0.8, "duration_s": 116.0,
+                 "range_rate": 10.0, "range_sigma": 0.08}),
 }
 
 
