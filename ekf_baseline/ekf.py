@@ -10,7 +10,7 @@ updates must not race, seed) and composes parts with one job each:
 - ``prediction.Prediction``: odometry increments (full SE(2)) as the control, constant
   velocity between them and without odometry;
 - ``anchors.AnchorLifecycle``: known / surveyed / unknown entry, gate resets, re-survey;
-- ``range_calibration``, ``adaptive_noise``, ``median``: range calibration in the state, R
+- ``range_calibration``, ``rosam.core.range_noise``, ``median``: range calibration in the state, R
   from the innovations, the seed's median pre-filter;
 - ``consistency.RangeConsistency``: per-anchor NIS windows against the chi-square; an anchor
   whose ranges persistently disagree with the state is suspended (the EKF leans on odometry);
@@ -28,10 +28,10 @@ import numpy as np
 
 from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.range_noise import AdaptiveRangeSigma
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
 
-from .adaptive_noise import AdaptiveRangeSigma
 from .anchors import AnchorLifecycle
 from .config import EKFConfig
 from .consistency import RangeConsistency

@@ -1,7 +1,13 @@
-"""Range noise R taken from the data: the filter runs on a ranger of unknown noise.
+"""Range noise taken from the data, for a ranger that states no sigma (both estimators).
 
-The innovation of a range has variance H P H^T + R; its spread, measured robustly (the MAD,
-blind to the outliers the gate is there for), minus the predicted part H P H^T leaves R.
+A range's innovation (the range minus the one predicted before it) has variance H P H^T + R.
+Its spread, measured robustly (the MAD about zero: blind to the outliers a gate is there
+for, up to half of them), minus the state's part H P H^T leaves R. An estimator whose H P H^T
+is not honest passes 0 for it and gets the innovations' own scale: an upper bound of R, off by
+the state's real share (the smoother: see rosam/smoother/anchors.py).
+
+Never NaN: a non-finite innovation is not taken, and the estimate is clipped to [lo, hi]
+(a floor, so quantised or repeated ranges, whose MAD can be 0, never make R over-sure).
 """
 from __future__ import annotations
 
@@ -15,18 +21,29 @@ MIN_SAMPLES = 30  # innovations before the estimate replaces the configured sigm
 
 
 class AdaptiveRangeSigma:
-    def __init__(self, sigma: float, window: int, lo: float, hi: float, enabled: bool = True):
+    """``sigma``: the prior, the value until ``MIN_SAMPLES`` innovations are in; then the
+    robust scale of the latest ``window``, recomputed every ``every`` innovations."""
+
+    def __init__(self, sigma: float, window: int, lo: float, hi: float, enabled: bool = True, every: int = 1):
         self.sigma = sigma
         self.lo, self.hi = lo, hi
         self.enabled = enabled
+        self.every = max(1, int(every))
+        self.samples = 0  # innovations taken so far
         self._innovations: deque = deque(maxlen=max(window, MIN_SAMPLES))
 
-    def add(self, y: float, HPHt: float) -> None:
+    @property
+    def estimated(self) -> bool:
+        """Whether ``sigma`` is the data's by now (else still the prior)."""
+        return self.enabled and len(self._innovations) >= MIN_SAMPLES
+
+    def add(self, y: float, HPHt: float = 0.0) -> None:
         """One innovation and the state's part of its variance."""
-        if not self.enabled:
+        if not self.enabled or not (math.isfinite(y) and math.isfinite(HPHt)):
             return
         self._innovations.append((abs(y), HPHt))
-        if len(self._innovations) < MIN_SAMPLES:
+        self.samples += 1
+        if len(self._innovations) < MIN_SAMPLES or self.samples % self.every:
             return
         a = np.asarray(self._innovations)
         var = (MAD_TO_SIGMA * np.median(a[:, 0])) ** 2 - np.median(a[:, 1])

@@ -19,13 +19,15 @@ from .anchor_fit import multilaterate, robust_cost
 from .anchor_init import AnchorInitializer
 from .config import SmootherConfig
 from .graph import C, RangeRecord
+from .range_noise import RangeNoise
 
 UNIT_CALIB = np.array([1.0, 0.0])
 
 
 class Anchors:
-    def __init__(self, cfg: SmootherConfig, known: dict, stats):
+    def __init__(self, cfg: SmootherConfig, known: dict, stats, noise: RangeNoise | None = None):
         self.cfg, self.acfg, self.known, self.stats = cfg, cfg.anchors, known, stats
+        self.noise = noise if noise is not None else RangeNoise(cfg.range, stats)
         self.init = AnchorInitializer(cfg.anchor_init, robust_scale_m=cfg.range.sigma)
         self.index: dict[str, int] = {}
         self.xy: dict[str, np.ndarray] = {}
@@ -38,6 +40,8 @@ class Anchors:
         self.calib_cov: dict[int, np.ndarray] = {}
         self._rejects_in_row: dict[str, int] = {}
         self._turn = 0  # where the next entry round starts (see fixed)
+        self.longest = 0.0  # the longest range gated so far (m)
+        self.scale_held = False  # the window's ranges are native, the scale held outside its graph
         # Each anchor's latest gate decisions, and the longer stretch of ranges a re-fit uses.
         self._recent: dict[str, deque] = {}
         self._evidence: dict[str, deque] = {}
@@ -144,14 +148,22 @@ class Anchors:
         a = rec.anchor
         if rec.t - self.since.get(a, rec.t) < self.acfg.gate_after_s:
             return True
-        s, b = self.calib[self.key(a)]
+        ck = self.key(a)
+        s, b = self.calib[ck]
         axy = self.xy[a]
-        y = rec.z - (s * math.hypot(sensor_xy[0] - axy[0], sensor_xy[1] - axy[1]) + b)
+        d = math.hypot(sensor_xy[0] - axy[0], sensor_xy[1] - axy[1])
+        y = rec.z - (s * d + b)
+        self.longest = max(self.longest, rec.z)
+        self._held_scale(rec, ck, d)
         P = pose_cov if pose_cov is not None else self._recovery_cov()
         Pa = self.cov.get(a, np.eye(2))
         S = rec.sigma ** 2 + s * s * 0.5 * (P[0, 0] + P[1, 1] + Pa[0, 0] + Pa[1, 1])
         if abs(y) <= self.acfg.gate_sigma * math.sqrt(S):
             self._rejects_in_row[a] = 0
+            # A sample of the range noise (range_noise.py): not a lockout's pass-through (likely
+            # an outlier), not a stated sigma's, and only once the anchor is settled.
+            if rec.stated is None:
+                self.noise.innovation(rec, y)
             return True
         n = self._rejects_in_row.get(a, 0) + 1
         self._rejects_in_row[a] = n
@@ -160,6 +172,24 @@ class Anchors:
             self.stats.extra["gate_lockouts"] = self.stats.extra.get("gate_lockouts", 0) + 1
             return True
         return False
+
+    def native_scale_sigma(self) -> float:
+        """The scale's sigma below which the window's ranges may go native (window.py): the
+        held scale's error at the longest range a fraction of the range noise."""
+        r = self.cfg.range
+        if r.estimate_sigma and not self.noise.ready:
+            return 0.0  # not before the range noise is known: native is for the rest of the run
+        if self.longest <= 0.0:
+            return r.scale_sigma_native
+        return min(r.scale_sigma_native, r.native_scale_error * self.noise.sigma / self.longest)
+
+    def _held_scale(self, rec: RangeRecord, ck: int, d: float) -> None:
+        """Once the window's ranges are native, the scale is held outside the graph, exact as far
+        as the factor knows: its uncertainty times the distance goes into the range's sigma
+        (at most native_scale_error range sigmas, see native_scale_sigma)."""
+        var = self.calib_cov.get(ck)
+        if self.scale_held and var is not None:
+            rec.sigma = math.sqrt(rec.sigma ** 2 + var[0, 0] * d * d)
 
     def _recovery_cov(self) -> np.ndarray:
         w = self.cfg.window

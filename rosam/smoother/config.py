@@ -39,8 +39,19 @@ class WindowConfig:
 
 @dataclass
 class RangeConfig:
-    sigma: float = knob(0.5, **_POS, why="range noise (m) of a range that states none: "
-                        "z = scale * distance + offset + noise")
+    sigma: float = knob(0.5, **_POS, why="range noise (m) of a range that states none "
+                        "(z = scale * distance + offset + noise): the prior, until estimate_sigma "
+                        "has its first estimate; Plaza's ranges leave 0.53 m of residual")
+    estimate_sigma: bool = knob(True, why="estimate the noise of ranges that state none from the "
+                                "data (a robust scale of the gate's accepted innovations, "
+                                "rosam.core.range_noise): a constant fits one ranger (0.5 m: Plaza; "
+                                "a DWM1001 reads to 0.05-0.1 m)")
+    sigma_window: int = knob(300, lo=30, hi=10 ** 6, why="latest accepted innovations the estimate "
+                             "is the robust scale of: long enough for a stable MAD, short enough to "
+                             "follow a ranger whose noise changes")
+    sigma_min: float = knob(0.03, **_POS, why="floor of the estimate (m): UWB ranges are no better "
+                            "than a few cm, and a MAD of quantised or repeated ranges can be 0")
+    sigma_max: float = knob(5.0, **_POS, why="ceiling of the estimate (m)")
     robust_kernel: str = knob("huber", choices=("huber", "tukey", "cauchy", "none"),
                               why="bounds the pull of NLOS ranges the gate lets through")
     robust_k: float = knob(1.345, **_POS, why="kernel width in sigmas")
@@ -56,6 +67,11 @@ class RangeConfig:
                                      "sigma is below this: a scale held outside the graph cannot follow "
                                      "the scale-geometry valley from the start-up batch's first guess; "
                                      "1 or more: native from the start")
+    native_scale_error: float = knob(0.2, **_POS, why="... and once the scale's sigma times the "
+                                     "longest range is below this many range sigmas: the native "
+                                     "factors hold the scale as exact, and with the range sigma taken "
+                                     "from the data (0.08 m, not 0.5 m) a scale held 0.3 % off on an 80 m "
+                                     "field bent the map (anchors 0.19 m off against 0.03 m)")
     bias_tie_sigma: float = knob(1e-4, **_POS, why="the tie b' = b / s at the switch to native "
                                  "ranges (m): tight, it is an identity, not a measurement")
     scale_history: int = knob(20000, lo=100, hi=10 ** 8, why="latest ranges the window's scale is "
@@ -79,6 +95,12 @@ class OdometryConfig:
     random_walk_sigma: float = knob(1.0, **_POS, why="without odometry: motion prior between "
                                     "poses (m / sqrt(s))")
     random_walk_theta_sigma: float = knob(0.1, **_POS, why="... its heading part (rad / sqrt(s))")
+    accel_sigma: float = knob(1.0, **_POS, why="without odometry: the tag's acceleration, white "
+                              "noise (m/s^2 per sqrt(Hz)), the constant-velocity prior between three "
+                              "keyframes: a walker or a slow vehicle turns at well under 1 m/s^2; a "
+                              "velocity taken from the two newest keyframes instead is their noise "
+                              "over 0.1 s (sim:dwm1001: median 0.10 m, and a tighter random walk "
+                              "than 1 m/sqrt(s) diverged)")
     range_only_keyframe_s: float = knob(0.1, **_POS, why="without odometry a keyframe closes "
                                         "every range_only_keyframe_s and carries that interval's "
                                         "ranges: nothing carries the pose between keyframes, so a "

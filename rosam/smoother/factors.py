@@ -96,6 +96,33 @@ def between_factor(k1, k2, rel, cov) -> gtsam.BetweenFactorPose2:
     return gtsam.BetweenFactorPose2(k1, k2, gtsam.Pose2(*map(float, rel)), gaussian(cov))
 
 
+def constant_velocity_factor(k0, k1, k2, dt1: float, dt2: float, sigma_v: float,
+                             sigma_theta: float) -> gtsam.CustomFactor:
+    """Without odometry: three consecutive keyframes move at a constant velocity, up to a
+    white-noise acceleration. The error is the change of mean velocity between the two
+    intervals, (p2 - p1) / dt2 - (p1 - p0) / dt1 (world frame), with sigma_v; and the heading's
+    random walk theta2 - theta1 with sigma_theta. Position Jacobian of a Pose2 along its
+    tangent (vx, vy, w): [R(theta) | 0]."""
+    dt1, dt2 = float(dt1), float(dt2)
+    a0, a2 = 1.0 / dt1, 1.0 / dt2
+    a1 = -(a0 + a2)
+    cos, sin, arr, pi = math.cos, math.sin, np.array, math.pi
+
+    def error(this, values, H):
+        p0, p1, p2 = values.atPose2(k0), values.atPose2(k1), values.atPose2(k2)
+        ex = a2 * (p2.x() - p1.x()) - a0 * (p1.x() - p0.x())
+        ey = a2 * (p2.y() - p1.y()) - a0 * (p1.y() - p0.y())
+        eth = (p2.theta() - p1.theta() + pi) % (2.0 * pi) - pi
+        if H is not None:
+            for h, (p, a, w) in enumerate(((p0, a0, 0.0), (p1, a1, -1.0), (p2, a2, 1.0))):
+                c, s_ = cos(p.theta()), sin(p.theta())
+                H[h] = arr([[a * c, -a * s_, 0.0], [a * s_, a * c, 0.0], [0.0, 0.0, w]])
+        return arr([ex, ey, eth])
+
+    noise = gtsam.noiseModel.Diagonal.Sigmas(arr([sigma_v, sigma_v, sigma_theta], dtype=float))
+    return gtsam.CustomFactor(noise, [k0, k1, k2], error)
+
+
 def pose_prior(key, pose, cov) -> gtsam.PriorFactorPose2:
     return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose)), gaussian(cov))
 

@@ -46,6 +46,14 @@ class BetweenRecord:
     j: int
     rel: np.ndarray  # (3,)
     cov: np.ndarray  # (3, 3)
+    # Without odometry: (h, dt1, dt2, sigma_v, sigma_theta), the constant-velocity factor on
+    # keyframes h = i - 1, i, j that replaces the between factor (rel, cov: its fallback)
+    cv: tuple | None = None
+
+    @property
+    def first(self) -> int:
+        """The oldest keyframe the record's factor touches."""
+        return self.cv[0] if self.cv is not None else self.i
 
 
 @dataclass(slots=True)
@@ -97,7 +105,12 @@ class Log:
         self.betweens, self.ranges, self.refine_only = [], [], []
 
 
-def between(rec: BetweenRecord):
+def between(rec: BetweenRecord, lo: int = 0):
+    """The record's motion factor; a constant-velocity record whose oldest keyframe is below
+    ``lo`` (outside a rebuilt window) falls back to its random-walk between factor."""
+    if rec.cv is not None and rec.cv[0] >= lo:
+        h, dt1, dt2, sv, sth = rec.cv
+        return F.constant_velocity_factor(X(h), X(rec.i), X(rec.j), dt1, dt2, sv, sth)
     return F.between_factor(X(rec.i), X(rec.j), rec.rel, rec.cov)
 
 

@@ -31,6 +31,7 @@ from rosam.core.trajectory import Trajectory
 from .anchors import Anchors
 from .config import SmootherConfig
 from .graph import C, BetweenRecord, Log, RangeFactors
+from .range_noise import RangeNoise
 from .refine import refine_log
 from .startup import CalibrationHold, StartHold, Startup
 from .track import Track
@@ -60,9 +61,10 @@ class Smoother:
         known = {a.id: a for a in context.known_anchors}
         s = cfg.startup
         start = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
-        self.track = Track(cfg.window, cfg.odometry, cfg.range.sigma, start,
+        noise = RangeNoise(cfg.range, self.stats)  # taken from the data: the track reads it
+        self.track = Track(cfg.window, cfg.odometry, noise, start,
                            np.diag([s.first_pose_sigma_xy ** 2] * 2 + [s.first_pose_sigma_theta ** 2]))
-        self.anchors = Anchors(cfg, known, self.stats)
+        self.anchors = Anchors(cfg, known, self.stats, noise)
         # Records for refine() only when it can run: a finite source and keep_history. A live
         # (infinite) source keeps only what the window needs, so memory stays flat.
         self.log = Log(bool(cfg.refine.keep_history and context.finite))
@@ -93,6 +95,7 @@ class Smoother:
             if self._update_due:
                 self._update_due = False
                 self.window.update()
+                self.anchors.noise.after_update(self.window.isam, self.anchors)
             self._t_last = event.t
         except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
             self._error(e)

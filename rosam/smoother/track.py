@@ -16,6 +16,7 @@ from array import array
 import numpy as np
 
 from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.range_noise import MIN_SAMPLES, AdaptiveRangeSigma
 from rosam.core.trajectory import Trajectory
 
 from .config import OdometryConfig, WindowConfig
@@ -25,9 +26,13 @@ from .rows import Rows
 
 
 class Track:
-    def __init__(self, window: WindowConfig, odometry: OdometryConfig, range_sigma: float,
+    def __init__(self, window: WindowConfig, odometry: OdometryConfig, range_noise,
                  start: np.ndarray, start_cov: np.ndarray):
-        self.wcfg, self.ocfg, self.range_sigma = window, odometry, range_sigma
+        """``range_noise``: the sigma of ranges that state none, its ``.sigma`` read as each
+        range is placed (estimated online: rosam.core.range_noise), or a constant (m)."""
+        if isinstance(range_noise, (int, float)):
+            range_noise = AdaptiveRangeSigma(float(range_noise), MIN_SAMPLES, 0.0, math.inf, enabled=False)
+        self.wcfg, self.ocfg, self.range_noise = window, odometry, range_noise
         self.motion = MotionNoise(odometry.sigma_xy_per_sqrt_m, odometry.sigma_theta_per_sqrt_m,
                                   odometry.sigma_theta_per_sqrt_rad, odometry.sigma_floor)
         self.start = start  # the gauge: the first pose and its prior covariance
@@ -90,10 +95,19 @@ class Track:
     def _range(self, ev: RangeEvent):
         if self.t_odo is None and not self.range_only and ev.t - self.t0 >= self.ocfg.no_odometry_after_s:
             self.range_only = True  # no odometry in this stream: random-walk poses
+            # The ranges held meanwhile get keyframes at their own times, as later ones do: hung
+            # on one pose, the first seconds of a moving tag bent the map (known anchors 0.2 m off
+            # for the rest of the run once the range sigma was the true 0.08 m, not 0.5 m).
+            held, self.pending = self.pending, []
+            for r in held:
+                yield from self._range_only(r)
         if not self.range_only:
             self.pending.append(ev)
             yield from self.flush(force=False)
             return
+        yield from self._range_only(ev)
+
+    def _range_only(self, ev: RangeEvent):
         self.t_range = ev.t
         if not self.kf_pose:
             self._first_keyframe(ev.t)
@@ -102,14 +116,23 @@ class Track:
             return
         # The interval's ranges close a keyframe at the newest one and hang on it (the window
         # solves it with them); each sits where the constant-velocity track puts it at its own
-        # time. The motion prior's mean is that velocity's displacement, its spread the random walk.
+        # time. From the third keyframe on the motion prior is a constant velocity up to a
+        # white-noise acceleration over three keyframes (factors.constant_velocity_factor): the
+        # velocity is then the window's estimate, not the difference of two noisy keyframes.
+        # The random walk (mean: that velocity's displacement) is the first step's prior and
+        # the fallback when a rebuilt window cuts a triple.
         v = self.velocity()
         if ev.t > self.kf_t[-1]:
             dt = ev.t - self.kf_t[-1]
             q = self.ocfg.random_walk_sigma ** 2 * dt
             self.inc.pose = np.array([*self._to_body(v * dt, self.kf_pose[-1][2]), 0.0])
             self.inc.cov = np.diag([q, q, self.ocfg.random_walk_theta_sigma ** 2 * dt])
-            yield self.new_keyframe(ev.t)
+            rec = self.new_keyframe(ev.t)
+            if rec.i >= 1:  # a velocity to keep: the constant-velocity factor (rel, cov its fallback)
+                dt1 = self.kf_t[rec.i] - self.kf_t[rec.i - 1]
+                sv = self.ocfg.accel_sigma * math.sqrt((dt1 + dt) / 3.0)
+                rec.cv = (rec.i - 1, dt1, dt, sv, self.ocfg.random_walk_theta_sigma * math.sqrt(dt))
+            yield rec
             self._t.append(ev.t)
             self._k.append(len(self.kf_pose) - 1)
             self._rel.append((0.0, 0.0, 0.0))
@@ -145,8 +168,9 @@ class Track:
                 yield self.place(r, self.inc.pose, self.inc.cov)
 
     def place(self, ev: RangeEvent, rel: np.ndarray, rel_cov: np.ndarray) -> RangeRecord:
-        """The range on the latest keyframe at offset ``rel``; its stated sigma when given."""
-        sigma = ev.sigma if ev.sigma else self.range_sigma
+        """The range on the latest keyframe at offset ``rel``; its stated sigma when given, else
+        the current estimate (a factor keeps the sigma it was made with)."""
+        sigma = ev.sigma if ev.sigma else self.range_noise.sigma
         sigma_eff = math.sqrt(sigma ** 2 + 0.5 * (rel_cov[0, 0] + rel_cov[1, 1]))
         return RangeRecord(len(self.kf_pose) - 1, ev.anchor, np.array(rel[:2]), float(ev.range), sigma_eff,
                            float(ev.t), ev.sigma if ev.sigma else None)

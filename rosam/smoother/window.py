@@ -235,6 +235,7 @@ class Window:
         the anchors' correlation with it) to b'. Nothing is rebuilt, nothing is lost."""
         an = self.anchors
         self.cv = NativeCalibration(an, self.ranges)
+        an.scale_held = True  # new ranges fold the held scale's sigma into theirs (anchors.gate)
         g, v, t = self._new["graph"], self._new["values"], self.track.kf_t[-1]
         for ck in an.calib:
             v.insert(B(ck), self.cv.value(ck))
@@ -243,10 +244,11 @@ class Window:
             self.anchors.calib_cov.setdefault(ck, an.calib_prior_cov())
 
     def _scale_settled(self) -> bool:
-        """The scale's marginal sigma below range.scale_sigma_native (every calibration).
+        """The scale's marginal sigma below range.scale_sigma_native (every calibration), and
+        small against the range noise at the longest range (anchors.native_scale_sigma).
         Never without odometry: the re-fit holds the keyframes fixed, and random-walk poses
         do not pin the metric scale as odometry does."""
-        thr = self.cfg.range.scale_sigma_native
+        thr = self.anchors.native_scale_sigma()
         cc = self.anchors.calib_cov
         return not self.track.range_only and bool(cc) and all(c[0, 0] ** 0.5 <= thr for c in cc.values())
 
@@ -384,7 +386,7 @@ class Window:
             if attempt < 2:
                 for rec in self.betweens:
                     if rec.i >= lo_try:
-                        g.add(between(rec))
+                        g.add(between(rec, lo_try))
                 recs = list(self.range_recs)
                 if attempt == 1:  # without the ranges added since the last good update
                     recs = recs[:max(len(recs) - (self.n_ranges - self._good_ranges), 0)]

@@ -1,0 +1,80 @@
+"""The smoother's range noise, taken from the data for ranges that state no sigma.
+
+Each range the gate accepts gives two numbers: its innovation y (the range minus the one the
+estimate predicted before it) and, after the window's update that took it, its residual r. For
+a linear Gaussian update of a range of noise R and predicted variance S = H P H^T + R:
+E[y^2] = S and E[r^2] = R^2 / S, so R = sqrt(E[y^2] E[r^2]) whatever P is. The smoother's P
+for this would be the joint pose-anchor marginal, which it does not keep (its gate's isotropic
+S leaves out the correlation and overstates the state's share several times: taking it off
+left the floor on sims). Both spreads are measured robustly (rosam.core.range_noise: the MAD,
+blind to outliers the gate lets through) over the latest ``range.sigma_window`` ranges.
+
+Samples are taken only once an anchor is known better than the prior range noise: before, the
+innovations are the anchor's error, not the ranger's (0.72 m on Plaza1 at 120 s against the
+0.53 m its refined residuals leave). New ranges get the estimate; factors already in the
+window keep the sigma they were made with.
+"""
+from __future__ import annotations
+
+import math
+
+from rosam.core.range_noise import AdaptiveRangeSigma
+
+from .graph import X
+
+EVERY = 10  # the spreads re-estimated every 10th sample (a median of the window each)
+
+
+class RangeNoise:
+    def __init__(self, cfg, stats):
+        """``cfg``: the [rosam.range] settings."""
+        self.cfg, self.stats = cfg, stats
+        self.sigma = cfg.sigma  # what a new range gets
+        on = cfg.estimate_sigma
+        self._prior = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=on, every=EVERY)
+        self._post = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=on, every=EVERY)
+        self._pending: list = []  # (record, innovation) awaiting the update that takes it
+        stats.extra["range_sigma_m"] = float(self.sigma)
+
+    @property
+    def ready(self) -> bool:
+        """Whether ``sigma`` is the data's by now (else still the prior)."""
+        return self._prior.estimated and self._post.estimated
+
+    def innovation(self, rec, y: float) -> None:
+        """An accepted range's innovation; its residual follows after the next update."""
+        if self.cfg.estimate_sigma:
+            self._pending.append((rec, y))
+
+    def after_update(self, isam, anchors) -> None:
+        """The residuals of the ranges the update took, at its estimate."""
+        pending, self._pending = self._pending, []
+        if isam is None or not pending:
+            return
+        for rec, y in pending:
+            r = _residual(isam, anchors, rec)
+            if r is None:
+                continue
+            self._prior.add(y)
+            self._post.add(r)
+        if not self.ready:
+            return
+        s = math.sqrt(self._prior.sigma * self._post.sigma)
+        self.sigma = min(max(s, self.cfg.sigma_min), self.cfg.sigma_max)
+        self.stats.extra["range_sigma_m"] = float(self.sigma)
+        self.stats.extra["range_sigma_samples"] = self._post.samples
+
+
+def _residual(isam, anchors, rec) -> float | None:
+    try:
+        p = isam.calculateEstimatePose2(X(rec.k))
+    except (RuntimeError, ValueError, IndexError):  # marginalised or a rebuilt window: no sample
+        return None
+    th = p.theta()
+    c, s_ = math.cos(th), math.sin(th)
+    ax, ay = anchors.xy[rec.anchor]
+    scale, bias = anchors.calib[anchors.key(rec.anchor)]
+    ox, oy = rec.offset
+    d = math.hypot(p.x() + c * ox - s_ * oy - ax, p.y() + s_ * ox + c * oy - ay)
+    r = rec.z - (scale * d + bias)
+    return r if math.isfinite(r) else None
