@@ -65,6 +65,7 @@ class RangeRecord:
     sigma: float  # effective sigma (measurement + offset uncertainty)
     t: float
     stated: float | None = None  # the range's own sigma when the source states one
+    noise: float | None = None  # else the estimated range noise it was placed with (range_noise.py)
 
 
 class NoiseCache:

@@ -65,6 +65,20 @@ class RangeNoise:
         self.stats.extra["range_sigma_samples"] = self._post.samples
 
 
+    def restate(self, records) -> None:
+        """Before the whole-log batch (refine.py): every range that stated no sigma takes the
+        final estimate in place of the one it was placed with, the rest of its sigma (partial
+        odometry, held scale) kept: the batch weighs the log by what the data says in the end,
+        not by what it said while the estimate was forming."""
+        if not self.ready:
+            return
+        s2 = self.sigma ** 2
+        for rec in records:
+            if rec.noise is not None:
+                rec.sigma = math.sqrt(max(rec.sigma ** 2 - rec.noise ** 2, 0.0) + s2)
+                rec.noise = self.sigma
+
+
 def _residual(isam, anchors, rec) -> float | None:
     try:
         p = isam.calculateEstimatePose2(X(rec.k))

@@ -125,6 +125,7 @@ class Smoother:
                 self.log.ranges.append(rec)
             self.stats.ranges_used += 1
             self.window.add_range(rec)
+            self._update_due |= self.track.range_only  # a round's ranges stamped with its keyframe
 
     def _keyframe(self, rec: BetweenRecord, force: bool = False) -> None:
         self.stats.extra["keyframes"] = rec.j + 1
@@ -229,6 +230,7 @@ class Smoother:
             self.stats.extra["refine"] = "skipped: no history kept"
         else:
             try:
+                self.anchors.noise.restate(self.log.all_ranges())
                 refine_log(self.cfg, self.track, self.log, self.anchors, self.ranges, self.hold, self.stats,
                            SOLVER_ERRORS)
             except SOLVER_ERRORS as e:

@@ -24,6 +24,11 @@ from .graph import BetweenRecord, RangeRecord
 from .motion import Increment, MotionNoise, adjoint_inverse, between_many, compose, compose_many, interpolate_step
 from .rows import Rows
 
+# Without odometry a keyframe closes at the first range range_only_keyframe_s after the last,
+# less this slack: a device's rounds arrive every 0.1 s give or take a few ms, and a round
+# 1 ms early waited a whole round for its keyframe (the live pose then trailed the tag).
+KEYFRAME_SLACK = 0.9
+
 
 class Track:
     def __init__(self, window: WindowConfig, odometry: OdometryConfig, range_noise,
@@ -111,9 +116,15 @@ class Track:
         self.t_range = ev.t
         if not self.kf_pose:
             self._first_keyframe(ev.t)
-        self.pending.append(ev)
-        if ev.t - self.kf_t[-1] < self.ocfg.range_only_keyframe_s and len(self.kf_pose) > 1:
+        if len(self.kf_pose) > 1 and ev.t - self.kf_t[-1] < KEYFRAME_SLACK * self.ocfg.range_only_keyframe_s:
+            if ev.t <= self.kf_t[-1] and not self.pending:
+                # Stamped with the newest keyframe (a device reports a round of anchors in one
+                # line, one arrival stamp): on it now, so the round's pose has the whole round.
+                yield self.place(ev, (0.0, 0.0, 0.0), self.inc.cov)
+            else:
+                self.pending.append(ev)
             return
+        self.pending.append(ev)
         # The interval's ranges close a keyframe at the newest one and hang on it (the window
         # solves it with them); each sits where the constant-velocity track puts it at its own
         # time. From the third keyframe on the motion prior is a constant velocity up to a
@@ -173,7 +184,7 @@ class Track:
         sigma = ev.sigma if ev.sigma else self.range_noise.sigma
         sigma_eff = math.sqrt(sigma ** 2 + 0.5 * (rel_cov[0, 0] + rel_cov[1, 1]))
         return RangeRecord(len(self.kf_pose) - 1, ev.anchor, np.array(rel[:2]), float(ev.range), sigma_eff,
-                           float(ev.t), ev.sigma if ev.sigma else None)
+                           float(ev.t), ev.sigma if ev.sigma else None, None if ev.sigma else sigma)
 
     def finish(self, t_last: float):
         yield from self.flush(force=True)
