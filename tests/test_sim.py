@@ -310,3 +310,21 @@ def test_new_regression_scenarios_say_what_they_promise():
     gt = ro.meta.ground_truth.trajectory
     speed = np.hypot(*np.diff(gt.xy, axis=0).T) / np.diff(gt.t)
     assert np.median(speed) == pytest.approx(1.0, rel=0.1)
+
+
+def test_a_rectangular_field_and_the_dwm1001_stand_in():
+    src = open_sim("dwm1001", {}, Config())
+    gt = src.meta.ground_truth
+    assert sorted(gt.anchors.values()) == [(0.0, 0.0), (0.0, 9.0), (12.0, 0.0), (12.0, 9.0)]
+    odom, ranges = split(list(src))
+    assert not odom and len(src.meta.known_anchors) == 4
+    xy = gt.trajectory.xy  # the tag walks inside the room, across most of it
+    assert xy.min() >= -0.01 and xy[:, 0].max() <= 12.01 and xy[:, 1].max() <= 9.01
+    assert np.ptp(xy[:, 0]) > 10.0 and np.ptp(xy[:, 1]) > 7.0
+    speed = np.hypot(*np.diff(xy, axis=0).T) / np.diff(gt.trajectory.t)
+    assert np.median(speed) == pytest.approx(0.8, rel=0.05)
+    assert len(ranges) / src.cfg.duration_s == pytest.approx(40.0, rel=0.01)  # 4 anchors x 10 Hz
+    # field_size_y = field_size is the square field, event for event
+    a = list(open_sim("loop", {"duration_s": "5"}, Config()))
+    b = list(open_sim("loop", {"duration_s": "5", "field_size_y": "20"}, Config()))
+    assert a == b

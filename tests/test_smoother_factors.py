@@ -138,3 +138,29 @@ def test_a_fraction_of_a_unicycle_step_is_the_chord_of_the_partial_arc():
     # lateral motion keeps its share
     side = interpolate_step(np.array([0.0, 0.4, 0.0]), 0.25)
     np.testing.assert_allclose(side, [0.0, 0.1, 0.0], atol=1e-12)
+
+
+def test_constant_velocity_factor_error_and_jacobians():
+    poses = [(0.0, 0.0, 0.3), (0.8, 0.1, 0.5), (1.7, 0.3, -0.4)]
+    f = F.constant_velocity_factor(1, 2, 3, 0.1, 0.12, 0.2, 0.05)
+    v = gtsam.Values()
+    for k, p in enumerate(poses, start=1):
+        v.insert(k, gtsam.Pose2(*p))
+    e = f.unwhitenedError(v)
+    dv = (np.array(poses[2][:2]) - poses[1][:2]) / 0.12 - (np.array(poses[1][:2]) - poses[0][:2]) / 0.1
+    np.testing.assert_allclose(e, [dv[0], dv[1], -0.9], atol=1e-12)
+    lin = f.linearize(v)
+    A, _ = lin.jacobian()
+    sig = np.array([0.2, 0.2, 0.05])
+    eps = 1e-6
+    for k in (1, 2, 3):
+        for d in range(3):
+            plus, minus = gtsam.VectorValues(), gtsam.VectorValues()
+            for k2 in (1, 2, 3):
+                step = np.zeros(3)
+                if k2 == k:
+                    step[d] = eps
+                plus.insert(k2, step)
+                minus.insert(k2, -step)
+            num = (f.unwhitenedError(v.retract(plus)) - f.unwhitenedError(v.retract(minus))) / (2 * eps)
+            np.testing.assert_allclose(A[:, 3 * (k - 1) + d] * sig, num, atol=1e-6)

@@ -177,7 +177,9 @@ class Anchors:
         """The scale's sigma below which the window's ranges may go native (window.py): the
         held scale's error at the longest range a fraction of the range noise."""
         r = self.cfg.range
-        if r.estimate_sigma and not self.noise.ready:
+        if not self.noise.use:
+            return r.scale_sigma_native  # a constant sigma: as it was tuned with
+        if not self.noise.ready:
             return 0.0  # not before the range noise is known: native is for the rest of the run
         if self.longest <= 0.0:
             return r.scale_sigma_native

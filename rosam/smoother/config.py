@@ -40,12 +40,16 @@ class WindowConfig:
 @dataclass
 class RangeConfig:
     sigma: float = knob(0.5, **_POS, why="range noise (m) of a range that states none "
-                        "(z = scale * distance + offset + noise): the prior, until estimate_sigma "
-                        "has its first estimate; Plaza's ranges leave 0.53 m of residual")
-    estimate_sigma: bool = knob(True, why="estimate the noise of ranges that state none from the "
-                                "data (a robust scale of the gate's accepted innovations, "
-                                "rosam.core.range_noise): a constant fits one ranger (0.5 m: Plaza; "
-                                "a DWM1001 reads to 0.05-0.1 m)")
+                        "(z = scale * distance + offset + noise); with sigma_from_data = use, the "
+                        "prior until the data's estimate is in. Chosen on Plaza: its refined "
+                        "residuals leave 0.53 m, and 0.3 m / 1.0 m cost 4 / 31 cm of online ATE on Plaza2")
+    sigma_from_data: str = knob("report", choices=("use", "report", "off"), why="the noise of "
+                                "ranges that state none, from the data (range_noise.py: the gate's "
+                                "innovations and the update's residuals): use it for new ranges, only "
+                                "report it (stats range_sigma_estimate_m), or neither. Not yet used by "
+                                "default: with it the regression suite gains 6-49 mm of online ATE on 11 "
+                                "cases and loses 24-32 mm on two (sim:loop on an 80 m field: the scale "
+                                "valley; one anchor), see the README")
     sigma_window: int = knob(300, lo=30, hi=10 ** 6, why="latest accepted innovations the estimate "
                              "is the robust scale of: long enough for a stable MAD, short enough to "
                              "follow a ranger whose noise changes")

@@ -26,24 +26,29 @@ EVERY = 10  # the spreads re-estimated every 10th sample (a median of the window
 
 
 class RangeNoise:
+    """``range.sigma_from_data``: "use" (new ranges get the estimate), "report" (it is only
+    reported, in stats.extra["range_sigma_estimate_m"]; ranges get range.sigma) or "off"."""
+
     def __init__(self, cfg, stats):
         """``cfg``: the [rosam.range] settings."""
         self.cfg, self.stats = cfg, stats
+        self.use = cfg.sigma_from_data == "use"
+        self.on = cfg.sigma_from_data != "off"
         self.sigma = cfg.sigma  # what a new range gets
-        on = cfg.estimate_sigma
-        self._prior = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=on, every=EVERY)
-        self._post = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=on, every=EVERY)
+        self.estimate: float | None = None  # the data's, once there are enough samples
+        self._prior = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=self.on, every=EVERY)
+        self._post = AdaptiveRangeSigma(cfg.sigma, cfg.sigma_window, 0.0, math.inf, enabled=self.on, every=EVERY)
         self._pending: list = []  # (record, innovation) awaiting the update that takes it
         stats.extra["range_sigma_m"] = float(self.sigma)
 
     @property
     def ready(self) -> bool:
-        """Whether ``sigma`` is the data's by now (else still the prior)."""
+        """Whether there is an estimate from the data by now."""
         return self._prior.estimated and self._post.estimated
 
     def innovation(self, rec, y: float) -> None:
         """An accepted range's innovation; its residual follows after the next update."""
-        if self.cfg.estimate_sigma:
+        if self.on:
             self._pending.append((rec, y))
 
     def after_update(self, isam, anchors) -> None:
@@ -60,17 +65,19 @@ class RangeNoise:
         if not self.ready:
             return
         s = math.sqrt(self._prior.sigma * self._post.sigma)
-        self.sigma = min(max(s, self.cfg.sigma_min), self.cfg.sigma_max)
-        self.stats.extra["range_sigma_m"] = float(self.sigma)
+        self.estimate = min(max(s, self.cfg.sigma_min), self.cfg.sigma_max)
+        self.stats.extra["range_sigma_estimate_m"] = float(self.estimate)
         self.stats.extra["range_sigma_samples"] = self._post.samples
-
+        if self.use:
+            self.sigma = self.estimate
+            self.stats.extra["range_sigma_m"] = float(self.sigma)
 
     def restate(self, records) -> None:
-        """Before the whole-log batch (refine.py): every range that stated no sigma takes the
-        final estimate in place of the one it was placed with, the rest of its sigma (partial
-        odometry, held scale) kept: the batch weighs the log by what the data says in the end,
-        not by what it said while the estimate was forming."""
-        if not self.ready:
+        """Before the whole-log batch (refine.py), when the estimate is used: every range that
+        stated no sigma takes the final estimate in place of the one it was placed with, the
+        rest of its sigma (partial odometry, held scale) kept: the batch weighs the log by what
+        the data says in the end, not by what it said while the estimate was forming."""
+        if not (self.use and self.ready):
             return
         s2 = self.sigma ** 2
         for rec in records:

@@ -23,7 +23,10 @@ CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropo
          # much harm the ranges do), lateral slip, one anchor, sparse ranges to surveyed
          # anchors, and range-only tracking at 1 m/s with known anchors.
          "pyfg:goats_15", "pyfg:goats_16", "sim:slip?seed=0", "sim:oneanchor?seed=0",
-         "sim:sparse?seed=0", "sim:rangeonly?seed=0"]
+         "sim:sparse?seed=0", "sim:rangeonly?seed=0",
+         # The issue-10 live case's stand-in: a DWM1001 kit in a 12 x 9 m room, a tag walked at
+         # 0.8 m/s on a figure-eight, ranges only, anchors known (sim:dwm1001).
+         "sim:dwm1001?seed=0"]
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
 
