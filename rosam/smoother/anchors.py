@@ -161,7 +161,7 @@ class Anchors:
         if abs(y) <= self.acfg.gate_sigma * math.sqrt(S):
             self._rejects_in_row[a] = 0
             # A sample of the range noise (range_noise.py): not a lockout's pass-through (likely
-            # an outlier), not a stated sigma's, and only once the anchor is settled.
+            # an outlier), nor a range that states its sigma.
             if rec.stated is None:
                 self.noise.innovation(rec, y)
             return True

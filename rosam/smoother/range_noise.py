@@ -9,10 +9,13 @@ S leaves out the correlation and overstates the state's share several times: tak
 left the floor on sims). Both spreads are measured robustly (rosam.core.range_noise: the MAD,
 blind to outliers the gate lets through) over the latest ``range.sigma_window`` ranges.
 
-Samples are taken only once an anchor is known better than the prior range noise: before, the
-innovations are the anchor's error, not the ranger's (0.72 m on Plaza1 at 120 s against the
-0.53 m its refined residuals leave). New ranges get the estimate; factors already in the
-window keep the sigma they were made with.
+Samples come from the gate only (anchors.py): an anchor's first gate_after_s in the graph,
+the start-up batch, stated sigmas and lockout pass-throughs give none. With
+``range.sigma_from_data = "use"`` new ranges get the estimate; factors already in the window
+keep the sigma they were made with, and the whole-log batch restates every range with the
+final estimate. (Waiting until an anchor's marginal was below the prior noise kept the early
+innovations out on Plaza1, but an anchor's marginal is relative to the gauge: on an 80 m field
+it stayed at 1.7 m and no sample was ever taken.)
 """
 from __future__ import annotations
 
