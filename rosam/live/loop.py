@@ -17,7 +17,6 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import os
 import queue
 import sys
 import threading

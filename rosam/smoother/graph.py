@@ -7,7 +7,6 @@ whole log in one batch. Key naming: x<i> keyframe poses, l<j> anchors, c<j> cali
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
