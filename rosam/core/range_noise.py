@@ -12,8 +12,6 @@ Never NaN: a non-finite innovation is not taken, and the estimate is clipped to 
 from __future__ import annotations
 
 import math
-from collections import deque
-
 import numpy as np
 
 MAD_TO_SIGMA = 1.4826
@@ -30,21 +28,23 @@ class AdaptiveRangeSigma:
         self.enabled = enabled
         self.every = max(1, int(every))
         self.samples = 0  # innovations taken so far
-        self._innovations: deque = deque(maxlen=max(window, MIN_SAMPLES))
+        # a ring of (|y|, HPHt): the medians read it in place, no list of tuples converted
+        self._ring = np.zeros((max(window, MIN_SAMPLES), 2))
 
     @property
     def estimated(self) -> bool:
         """Whether ``sigma`` is the data's by now (else still the prior)."""
-        return self.enabled and len(self._innovations) >= MIN_SAMPLES
+        return self.enabled and self.samples >= MIN_SAMPLES
 
     def add(self, y: float, HPHt: float = 0.0) -> None:
         """One innovation and the state's part of its variance."""
         if not self.enabled or not (math.isfinite(y) and math.isfinite(HPHt)):
             return
-        self._innovations.append((abs(y), HPHt))
+        ring = self._ring
+        ring[self.samples % len(ring)] = (abs(y), HPHt)
         self.samples += 1
-        if len(self._innovations) < MIN_SAMPLES or self.samples % self.every:
+        if self.samples < MIN_SAMPLES or self.samples % self.every:
             return
-        a = np.asarray(self._innovations)
+        a = ring[: min(self.samples, len(ring))]
         var = (MAD_TO_SIGMA * np.median(a[:, 0])) ** 2 - np.median(a[:, 1])
         self.sigma = min(max(math.sqrt(max(var, 0.0)), self.lo), self.hi)

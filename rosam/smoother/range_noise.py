@@ -25,7 +25,7 @@ from rosam.core.range_noise import AdaptiveRangeSigma
 
 from .graph import X
 
-EVERY = 10  # the spreads re-estimated every 10th sample (a median of the window each)
+EVERY = 30  # the spreads re-estimated every 30th sample (a median of the window each: ~20 us)
 
 
 class RangeNoise:
@@ -59,14 +59,16 @@ class RangeNoise:
         pending, self._pending = self._pending, []
         if isam is None or not pending:
             return
+        before = self._post.samples
         for rec, y in pending:
             r = _residual(isam, anchors, rec)
             if r is None:
                 continue
             self._prior.add(y)
             self._post.add(r)
-        if not self.ready:
-            return
+        after = self._post.samples
+        if not self.ready or after // EVERY == before // EVERY:
+            return  # the spreads are re-estimated every EVERY samples: nothing new yet
         s = math.sqrt(self._prior.sigma * self._post.sigma)
         self.estimate = min(max(s, self.cfg.sigma_min), self.cfg.sigma_max)
         self.stats.extra["range_sigma_estimate_m"] = float(self.estimate)
