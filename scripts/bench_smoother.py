@@ -270,17 +270,19 @@ def replay(ops, cfg):
     return cpu, wall
 
 
-def whole_run(spec: str):
-    """`rosam run SPEC` as a user runs it: (process wall s, estimator wall s incl. refine)."""
+def whole_run(spec: str, cache: str | None = None):
+    """`rosam run SPEC` as a user runs it: (process wall s, estimator wall s incl. refine).
+    ``cache``: the XDG cache folder (a fresh one is a first run: Plaza's .mat read by scipy)."""
     import json
     import os
     import subprocess
     import sys
     import tempfile
+    env = dict(os.environ, **({"XDG_CACHE_HOME": cache} if cache else {}))
     with tempfile.TemporaryDirectory() as out:
         w0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "rosam", "run", spec, "-e", "rosam", "--no-progress", "--out", out],
-                       check=True, capture_output=True, env=dict(os.environ))
+                       check=True, capture_output=True, env=env)
         total = time.perf_counter() - w0
         m = json.loads(open(os.path.join(out, "metrics.json")).read())
     e = m["estimators"]["rosam"]
@@ -310,9 +312,15 @@ def bench_hot(args):
     print(f"  per-update p50 / p99           wall {pct(wall[upd], 50):.2f} / {pct(wall[upd], 99):.2f} ms, "
           f"CPU {pct(cpu[upd], 50):.2f} / {pct(cpu[upd], 99):.2f} ms (target p99 <= 2 ms)")
     print(f"  slowest process() call         wall {1e3 * wall.max():.1f} ms, CPU {1e3 * cpu.max():.1f} ms")
-    total, est = whole_run("plaza2")
-    print(f"`rosam run plaza2`: whole process {total:.2f} s wall, estimator {est:.2f} s: "
-          f"ratio {total / est:.2f} (target <= 1.3)")
+    import tempfile
+    with tempfile.TemporaryDirectory() as cache:
+        first = whole_run("plaza2", cache)
+        runs = [whole_run("plaza2") for _ in range(5)]
+    total, est = float(np.median([r[0] for r in runs])), float(np.median([r[1] for r in runs]))
+    ratio = float(np.median([r[0] / r[1] for r in runs]))
+    print(f"`rosam run plaza2` (median of 5): whole process {total:.2f} s wall, estimator {est:.2f} s: "
+          f"ratio {ratio:.2f} (target <= 1.3); a first run (empty cache) {first[0]:.2f} s vs {first[1]:.2f} s: "
+          f"ratio {first[0] / first[1]:.2f}")
 
 
 def main():

@@ -11,9 +11,12 @@ from .trajectory import Trajectory
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
+    # Python floats, not numpy scalars: formatting those costs twice as much per line
+    sin, cos = math.sin, math.cos
+    lines = [f"{t:.9f} {x:.6f} {y:.6f} 0 0 0 {sin(th / 2):.9f} {cos(th / 2):.9f}\n"
+             for t, (x, y, th) in zip(np.asarray(traj.t).tolist(), np.asarray(traj.poses).tolist())]
     with open(path, "w") as f:
-        for t, (x, y, th) in zip(traj.t, traj.poses):
-            f.write(f"{t:.9f} {x:.6f} {y:.6f} 0 0 0 {math.sin(th / 2):.9f} {math.cos(th / 2):.9f}\n")
+        f.write("".join(lines))
 
 
 def read_tum(path: str | Path) -> Trajectory:
