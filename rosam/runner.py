@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from rosam.core.estimator import Estimate, Estimator
-from rosam.core.events import Event, OdometryEvent, RangeEvent, event_key
+from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.source import Source
 from rosam.core.stream import checked_events
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
@@ -138,7 +138,7 @@ def run_estimators(
     shown = 0.0
     interrupted = False
     try:
-        for ev in checked_events(source, source.problems, limits):
+        for ev, key in checked_events(source, source.problems, limits, with_keys=True):
             n += 1
             first_t = ev.t if first_t is None else first_t
             last_t = ev.t
@@ -146,7 +146,7 @@ def run_estimators(
             seen_odometry = seen_odometry or is_odom
             if keep_ranges and isinstance(ev, RangeEvent):
                 ranges.append(ev)
-            key = event_key(ev).encode()  # events are frozen: every estimator is handed this one
+            key = key.encode()  # events are frozen: every estimator is handed this one
             for name, run in runs.items():
                 hashes[name].update(key)
                 t0 = time.perf_counter()

@@ -9,13 +9,15 @@ from __future__ import annotations
 import math
 from typing import Iterable, Iterator
 
-from .events import Event, RangeEvent
+from .events import Event, RangeEvent, event_key
 from .source import Problems
 from .validate import DEFAULT_LIMITS, DuplicateFilter, EventLimits, event_problem, range_sigma_problem
 
 
 def checked_events(events: Iterable[Event], problems: Problems,
-                   limits: EventLimits | None = None) -> Iterator[Event]:
+                   limits: EventLimits | None = None, with_keys: bool = False) -> Iterator:
+    """The events that pass; with ``with_keys``, (event, ``event_key(event)``) pairs (the
+    runner hashes the stream by those keys, the duplicate check needs them too)."""
     limits = limits or DEFAULT_LIMITS
     last_t = -math.inf
     duplicates = DuplicateFilter()
@@ -28,12 +30,14 @@ def checked_events(events: Iterable[Event], problems: Problems,
             problems.add("time going backwards",
                          f"dropped an event at t={ev.t:.6f} s, older than the last one at {last_t:.6f} s")
             continue
-        if limits.drop_duplicates and duplicates.seen(ev):
+        key = event_key(ev) if with_keys or limits.drop_duplicates else None
+        if limits.drop_duplicates and duplicates.seen(ev, key):
             problems.add("duplicate event", f"dropped an event repeated verbatim at t={ev.t:.6f} s "
                                             "(a doubled log line would count odometry twice)")
             continue
         if isinstance(ev, RangeEvent) and range_sigma_problem(ev):
             problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f}")
             ev = RangeEvent(ev.t, ev.anchor, ev.range, None, ev.tag)
+            key = event_key(ev) if with_keys else None
         last_t = ev.t
-        yield ev
+        yield (ev, key) if with_keys else ev

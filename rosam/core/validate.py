@@ -134,10 +134,11 @@ class DuplicateFilter:
         self._t = None
         self._keys: set[str] = set()
 
-    def seen(self, ev: Event) -> bool:
+    def seen(self, ev: Event, key: str | None = None) -> bool:
+        """``key``: ``event_key(ev)`` when the caller has it already."""
         if ev.t != self._t:
             self._t, self._keys = ev.t, set()
-        key = event_key(ev)
+        key = key if key is not None else event_key(ev)
         if key in self._keys:
             return True
         self._keys.add(key)
