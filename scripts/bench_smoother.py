@@ -194,9 +194,9 @@ def bench_factor(args):
 
 def timed_process(spec: str, overrides: dict | None = None, estimates: bool = False):
     """rosam over ``spec`` (events read first), every process() call timed: (smoother,
-    per-call wall s, per-call CPU s of this thread, calls that ran a window update).
-    ``estimates``: estimate() after each odometry event as well, its CPU time left in
-    ``timed_process.estimate_cpu`` (the newest pose's marginal is computed there)."""
+    per-call wall s, per-call CPU s of this thread, calls that ran a window update, CPU s of
+    the estimate() calls). ``estimates``: estimate() after each odometry event as well (the
+    newest pose's marginal is computed there)."""
     cfg = Config()
     src = open_source(spec, cfg)
     events = list(src)
@@ -215,8 +215,7 @@ def timed_process(spec: str, overrides: dict | None = None, estimates: bool = Fa
             sm.estimate()
             est_cpu += time.thread_time() - c0
     sm.finish()
-    timed_process.estimate_cpu = est_cpu
-    return src, sm, wall, cpu, upd
+    return src, sm, wall, cpu, upd, est_cpu
 
 
 def floor_stream(spec: str):
@@ -291,8 +290,7 @@ def whole_run(spec: str, cache: str | None = None):
 
 def bench_hot(args):
     from range_isam_example import run_example
-    src, sm, wall, cpu, upd = timed_process(args.source, estimates=True)
-    e_cpu = timed_process.estimate_cpu
+    src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
     m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
     ops = floor_stream(args.source)
     f_cpu, f_wall = replay(ops, Config().rosam)

@@ -26,9 +26,10 @@ UNIT_CALIB = np.array([1.0, 0.0])
 
 
 class Anchors:
-    def __init__(self, cfg: SmootherConfig, known: dict, stats, noise: RangeNoise | None = None):
+    def __init__(self, cfg: SmootherConfig, known: dict, stats, noise: RangeNoise):
+        """``noise``: the range noise the track places ranges with (one object, shared)."""
         self.cfg, self.acfg, self.known, self.stats = cfg, cfg.anchors, known, stats
-        self.noise = noise if noise is not None else RangeNoise(cfg.range, stats)
+        self.noise = noise
         self.init = AnchorInitializer(cfg.anchor_init, robust_scale_m=cfg.range.sigma)
         self.index: dict[str, int] = {}
         self.xy: dict[str, np.ndarray] = {}
