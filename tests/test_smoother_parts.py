@@ -4,6 +4,7 @@ native range factors lands where the joint calibrated factor does."""
 import math
 
 import numpy as np
+import pytest
 
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.source import EstimatorContext
@@ -63,3 +64,19 @@ def test_native_range_factors_land_where_the_joint_factor_does():
     assert abs(native.calibration().scale - joint.calibration().scale) < 0.005
     for k, e in native.estimate().anchors.items():
         assert np.linalg.norm(e.xy - joint.estimate().anchors[k].xy) < 0.1
+
+
+def test_a_range_over_an_anchor_gets_the_second_order_term_of_its_distance():
+    """sigma_eff^2 = sigma^2 + var_t^2 / (2 d^2), var_t the variance across the line of sight:
+    checked against the spread of |p - a| sampled with p uncertain by var_t across it."""
+    from rosam.smoother.anchors import near_field_sigma
+
+    rng = np.random.default_rng(0)
+    sigma, var_t = 0.08, 0.3 ** 2
+    assert near_field_sigma(sigma, 50.0, var_t) == pytest.approx(sigma, rel=1e-3)  # far off: the noise
+    for d in (0.5, 1.0, 2.0):
+        t = rng.normal(0.0, math.sqrt(var_t), 400_000)
+        second_order = d + t * t / (2 * d)  # |(d, t)| to second order
+        want = math.sqrt(sigma ** 2 + second_order.var())
+        assert near_field_sigma(sigma, d, var_t) == pytest.approx(want, rel=0.01)
+    assert math.isfinite(near_field_sigma(sigma, 0.0, var_t))  # on the anchor: large, never inf

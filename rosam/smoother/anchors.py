@@ -159,7 +159,10 @@ class Anchors:
         self._held_scale(rec, ck, d)
         P = pose_cov if pose_cov is not None else self._recovery_cov()
         Pa = self.cov.get(a, np.eye(2))
-        S = rec.sigma ** 2 + s * s * 0.5 * (P[0, 0] + P[1, 1] + Pa[0, 0] + Pa[1, 1])
+        v = 0.5 * (P[0, 0] + P[1, 1] + Pa[0, 0] + Pa[1, 1])  # one direction's share, isotropic
+        if self.cfg.range.near_field:
+            rec.sigma = near_field_sigma(rec.sigma, d, v)
+        S = rec.sigma ** 2 + s * s * v
         if abs(y) <= self.acfg.gate_sigma * math.sqrt(S):
             self._rejects_in_row[a] = 0
             # A sample of the range noise (range_noise.py): not a lockout's pass-through (likely
@@ -263,3 +266,12 @@ class Anchors:
         self.stats.extra["anchors_reinitialised"] = self.stats.extra.get("anchors_reinitialised", 0) + 1
         self.publish()
         return True
+
+
+def near_field_sigma(sigma: float, d: float, var_t: float) -> float:
+    """A range's sigma with the second-order term of its distance: with the sensor-anchor
+    offset uncertain by var_t across the line of sight, |p - a| = d + t^2 / (2 d) + ..., whose
+    variance var_t^2 / (2 d^2) the linearised factor leaves out. Negligible far off (d >>
+    sigma_t), dominant over an anchor, where the bearing is unknown and a range says little
+    more than 'about here'."""
+    return math.sqrt(sigma * sigma + var_t * var_t / (2.0 * max(d, 1e-3) ** 2))

@@ -47,12 +47,17 @@ class RangeConfig:
                                 "ranges that state none, from the data (range_noise.py: the gate's "
                                 "innovations and the update's residuals): use it for new ranges, only "
                                 "report it (stats range_sigma_estimate_m), or neither. Not yet used by "
-                                "default: with it the regression suite gains 6-49 mm of online ATE on 11 "
-                                "cases and loses 24-32 mm on two (sim:loop on an 80 m field: the scale "
-                                "valley; one anchor), see the README")
+                                "default: with it the regression suite gains online ATE on 10 cases and "
+                                "loses beyond 2 cm on one (sim:loop on an 80 m field: the scale "
+                                "valley), see the README")
     sigma_window: int = knob(300, lo=30, hi=10 ** 6, why="latest accepted innovations the estimate "
                              "is the robust scale of: long enough for a stable MAD, short enough to "
                              "follow a ranger whose noise changes")
+    near_field: bool = knob(True, why="a range shorter than a few times the estimate's position "
+                            "uncertainty is far from linear (passing over an anchor the bearing "
+                            "flips): its sigma gains the second-order term sigma_t^4 / (2 d^2) of "
+                            "the tangential variance sigma_t^2, so the pass cannot fold the track "
+                            "round the anchor")
     sigma_min: float = knob(0.03, **_POS, why="floor of the estimate (m): UWB ranges are no better "
                             "than a few cm, and a MAD of quantised or repeated ranges can be 0")
     sigma_max: float = knob(5.0, **_POS, why="ceiling of the estimate (m)")

@@ -73,6 +73,8 @@ class RangeNoise:
         self.estimate = min(max(s, self.cfg.sigma_min), self.cfg.sigma_max)
         self.stats.extra["range_sigma_estimate_m"] = float(self.estimate)
         self.stats.extra["range_sigma_samples"] = self._post.samples
+        self.stats.extra["innovation_sigma_m"] = float(self._prior.sigma)
+        self.stats.extra["residual_sigma_m"] = float(self._post.sigma)
         if self.use:
             self.sigma = self.estimate
             self.stats.extra["range_sigma_m"] = float(self.sigma)
