@@ -42,14 +42,14 @@ def test_the_smoother_tracks_the_dwm1001_stand_in_without_lag():
     assert abs(float(np.mean(along))) <= 0.03
 
 
-def test_the_range_noise_from_the_data_is_the_rangers_and_is_used_when_asked():
-    _, run = _run("sim:default?seed=0&duration_s=60")  # 0.08 m noise
-    extra = run.estimator.stats.extra
-    assert extra["range_sigma_estimate_m"] == pytest.approx(0.08, rel=0.15)
-    assert extra["range_sigma_m"] == 0.5  # the default only reports it
-    _, run = _run("sim:default?seed=0&duration_s=60", sigma_from_data="use")
+def test_the_range_noise_from_the_data_is_the_rangers_and_is_used_by_default():
+    _, run = _run("sim:default?seed=0&duration_s=60")  # 0.08 m noise; the default uses it
     extra = run.estimator.stats.extra
     assert extra["range_sigma_m"] == extra["range_sigma_estimate_m"] == pytest.approx(0.08, rel=0.15)
+    _, run = _run("sim:default?seed=0&duration_s=60", sigma_from_data="report")
+    extra = run.estimator.stats.extra
+    assert extra["range_sigma_estimate_m"] == pytest.approx(0.08, rel=0.15)
+    assert extra["range_sigma_m"] == 0.5  # reported only
     _, run = _run("sim:default?seed=0&duration_s=60", sigma_from_data="off")
     assert "range_sigma_estimate_m" not in run.estimator.stats.extra
 
@@ -58,9 +58,9 @@ def test_nlos_outliers_do_not_inflate_the_estimate():
     # 20 % of the ranges 1-10 m long: the gate rejects most, the MAD ignores the rest (their
     # standard deviation is metres). Used, the estimate tightens the gate on them too.
     spec = "sim:random?seed=1&nlos_rate=0.2&nlos_max=10&duration_s=150"
-    _, run = _run(spec, sigma_from_data="use")
+    _, run = _run(spec)
     assert run.estimator.stats.extra["range_sigma_estimate_m"] == pytest.approx(0.08, rel=0.2)
-    _, run = _run(spec)  # reported only: the gate at the prior 0.5 m lets more of them through
+    _, run = _run(spec, sigma_from_data="report")  # reported only: the gate at the prior 0.5 m lets more of them through
     assert run.estimator.stats.extra["range_sigma_estimate_m"] < 0.15
 
 

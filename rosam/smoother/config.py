@@ -40,16 +40,15 @@ class WindowConfig:
 @dataclass
 class RangeConfig:
     sigma: float = knob(0.5, **_POS, why="range noise (m) of a range that states none "
-                        "(z = scale * distance + offset + noise); with sigma_from_data = use, the "
-                        "prior until the data's estimate is in. Chosen on Plaza: its refined "
-                        "residuals leave 0.53 m, and 0.3 m / 1.0 m cost 4 / 31 cm of online ATE on Plaza2")
-    sigma_from_data: str = knob("report", choices=("use", "report", "off"), why="the noise of "
+                        "(z = scale * distance + offset + noise) until the data's estimate is in "
+                        "(sigma_from_data), or always with sigma_from_data = report / off. "
+                        "Chosen on Plaza: its refined residuals leave 0.53 m, and 0.3 m / 1.0 m cost "
+                        "4 / 31 cm of online ATE on Plaza2")
+    sigma_from_data: str = knob("use", choices=("use", "report", "off"), why="the noise of "
                                 "ranges that state none, from the data (range_noise.py: the gate's "
-                                "innovations and the update's residuals): use it for new ranges, only "
-                                "report it (stats range_sigma_estimate_m), or neither. Not yet used by "
-                                "default: with it the regression suite gains online ATE on 10 cases and "
-                                "loses beyond 2 cm on one (sim:loop on an 80 m field: the scale "
-                                "valley), see the README")
+                                "innovations and the update's residuals): use it for new ranges (a "
+                                "constant is one ranger's noise: UWB's 0.1 m weighed as Plaza's 0.5 m "
+                                "wastes it), only report it (stats range_sigma_estimate_m), or neither")
     sigma_window: int = knob(300, lo=30, hi=10 ** 6, why="latest accepted innovations the estimate "
                              "is the robust scale of: long enough for a stable MAD, short enough to "
                              "follow a ranger whose noise changes")

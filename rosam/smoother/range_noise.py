@@ -11,7 +11,7 @@ blind to outliers the gate lets through) over the latest ``range.sigma_window`` 
 
 Samples come from the gate only (anchors.py): an anchor's first gate_after_s in the graph,
 the start-up batch, stated sigmas and lockout pass-throughs give none. With
-``range.sigma_from_data = "use"`` new ranges get the estimate; factors already in the window
+``range.sigma_from_data = "use"`` (the default) new ranges get the estimate; factors already in the window
 keep the sigma they were made with, and the whole-log batch restates every range with the
 final estimate. (Waiting until an anchor's marginal was below the prior noise kept the early
 innovations out on Plaza1, but an anchor's marginal is relative to the gauge: on an 80 m field
