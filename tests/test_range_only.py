@@ -14,7 +14,7 @@ import pytest
 from rosam.config import load_config, merge
 from rosam.core.events import RangeEvent
 from rosam.core.range_noise import AdaptiveRangeSigma
-from rosam.metrics import Rigid2D, position_errors
+from rosam.metrics import Rigid2D, ate, position_errors
 from rosam.pipeline import run_pipeline
 from rosam.smoother.config import OdometryConfig, WindowConfig
 from rosam.smoother.track import Track
@@ -54,13 +54,27 @@ def test_the_range_noise_from_the_data_is_the_rangers_and_is_used_by_default():
     assert "range_sigma_estimate_m" not in run.estimator.stats.extra
 
 
+def test_passing_over_the_only_anchor_does_not_fold_the_track():
+    """Ranges weighed at their true 0.08 m, the path crossing its one anchor at 90 s: without
+    the second-order term of a short range the linearised factor folded the track round the
+    anchor there (online ATE 0.28 m against 0.11 m with it, dead reckoning 0.47 m)."""
+    spec = "sim:oneanchor?seed=1"
+    figures = {}
+    for near_field in (True, False):
+        res, run = _run(spec, near_field=near_field)
+        assert run.estimator.stats.extra["range_sigma_m"] < 0.12  # the data's sigma, used
+        figures[near_field] = ate(run.online.trajectory(), res.source.meta.ground_truth)[0]
+    assert figures[True] < 0.16 and figures[True] < 0.6 * figures[False], figures
+
+
 def test_nlos_outliers_do_not_inflate_the_estimate():
     # 20 % of the ranges 1-10 m long: the gate rejects most, the MAD ignores the rest (their
     # standard deviation is metres). Used, the estimate tightens the gate on them too.
     spec = "sim:random?seed=1&nlos_rate=0.2&nlos_max=10&duration_s=150"
     _, run = _run(spec)
     assert run.estimator.stats.extra["range_sigma_estimate_m"] == pytest.approx(0.08, rel=0.2)
-    _, run = _run(spec, sigma_from_data="report")  # reported only: the gate at the prior 0.5 m lets more of them through
+    # reported only: the gate at the prior 0.5 m lets more of them through
+    _, run = _run(spec, sigma_from_data="report")
     assert run.estimator.stats.extra["range_sigma_estimate_m"] < 0.15
 
 

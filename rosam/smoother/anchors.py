@@ -146,7 +146,9 @@ class Anchors:
 
     # ------------------------------------------------------------------ gate
     def gate(self, rec: RangeRecord, sensor_xy, pose_cov: np.ndarray | None) -> bool:
-        """Innovation gate against the current estimate (cached marginals, so cheap)."""
+        """Innovation gate against the current estimate (cached marginals, so cheap). The
+        range's sigma gains what the estimate knows of it first: the held scale's share and
+        the second-order term of a short range (near_field_sigma)."""
         a = rec.anchor
         if rec.t - self.since.get(a, rec.t) < self.acfg.gate_after_s:
             return True
