@@ -53,9 +53,10 @@ def test_native_range_factors_land_where_the_joint_factor_does():
 
     events, truth = circle_events(duration=120.0)
     ctx = dict(start_pose=tuple(truth[0, 1:]))
-    # native as soon as the scale's own sigma allows (not held back by the range noise)
-    native = Smoother(FINE(range={"native_scale_error": 1e6}), EstimatorContext(**ctx))
-    joint = Smoother(FINE(range={"scale_sigma_native": 0.0}), EstimatorContext(**ctx))  # never switches
+    # both at the configured range sigma: native once the scale's sigma is below 0.004
+    native = Smoother(FINE(range={"sigma_from_data": "report"}), EstimatorContext(**ctx))
+    joint = Smoother(FINE(range={"scale_sigma_native": 0.0, "sigma_from_data": "report"}),
+                     EstimatorContext(**ctx))  # never switches
     feed(native, events)
     feed(joint, events)
     assert "native_ranges_after_s" in native.stats.extra and "native_ranges_after_s" not in joint.stats.extra

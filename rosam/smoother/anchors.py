@@ -42,7 +42,6 @@ class Anchors:
         self.calib_cov: dict[int, np.ndarray] = {}
         self._rejects_in_row: dict[str, int] = {}
         self._turn = 0  # where the next entry round starts (see fixed)
-        self.longest = 0.0  # the longest range gated so far (m)
         self.scale_held = False  # the window's ranges are native, the scale held outside its graph
         # Each anchor's latest gate decisions, and the longer stretch of ranges a re-fit uses.
         self._recent: dict[str, deque] = {}
@@ -157,7 +156,6 @@ class Anchors:
         axy = self.xy[a]
         d = math.hypot(sensor_xy[0] - axy[0], sensor_xy[1] - axy[1])
         y = rec.z - (s * d + b)
-        self.longest = max(self.longest, rec.z)
         self._held_scale(rec, ck, d)
         P = pose_cov if pose_cov is not None else self._recovery_cov()
         Pa = self.cov.get(a, np.eye(2))
@@ -181,21 +179,21 @@ class Anchors:
         return False
 
     def native_scale_sigma(self) -> float:
-        """The scale's sigma below which the window's ranges may go native (window.py): the
-        held scale's error at the longest range a fraction of the range noise."""
+        """The scale's sigma below which the window's ranges may go native (window.py):
+        range.scale_sigma_native for a ranger as noisy as range.sigma, in proportion for one
+        the data shows to be tighter, so the held scale's error stays as small against its
+        noise (a held scale counts as exact, and its error bends the map)."""
         r = self.cfg.range
         if not self.noise.use:
             return r.scale_sigma_native  # a constant sigma: as it was tuned with
         if not self.noise.ready:
             return 0.0  # not before the range noise is known: native is for the rest of the run
-        if self.longest <= 0.0:
-            return r.scale_sigma_native
-        return min(r.scale_sigma_native, r.native_scale_error * self.noise.sigma / self.longest)
+        return r.scale_sigma_native * min(1.0, self.noise.sigma / r.sigma)
 
     def _held_scale(self, rec: RangeRecord, ck: int, d: float) -> None:
         """Once the window's ranges are native, the scale is held outside the graph, exact as far
         as the factor knows: its uncertainty times the distance goes into the range's sigma
-        (at most native_scale_error range sigmas, see native_scale_sigma)."""
+        (bounded by native_scale_sigma)."""
         var = self.calib_cov.get(ck)
         if self.scale_held and var is not None:
             rec.sigma = math.sqrt(rec.sigma ** 2 + var[0, 0] * d * d)

@@ -72,14 +72,12 @@ class RangeConfig:
     scale_sigma_native: float = knob(0.004, lo=0.0, hi=1.0, why="the window's range factors switch "
                                      "from the joint calibrated CustomFactor (a Python callback per "
                                      "linearisation) to native ones on z / s once the scale's marginal "
-                                     "sigma is below this: a scale held outside the graph cannot follow "
-                                     "the scale-geometry valley from the start-up batch's first guess; "
+                                     "sigma is below this, for ranges as noisy as sigma (in proportion "
+                                     "for a ranger the data shows tighter: a held scale counts as exact, "
+                                     "and 0.3 % off on an 80 m field with 0.08 m ranges it bent the map "
+                                     "0.19 m): a scale held outside the graph cannot follow the "
+                                     "scale-geometry valley from the start-up batch's first guess; "
                                      "1 or more: native from the start")
-    native_scale_error: float = knob(0.2, **_POS, why="... and once the scale's sigma times the "
-                                     "longest range is below this many range sigmas: the native "
-                                     "factors hold the scale as exact, and with the range sigma taken "
-                                     "from the data (0.08 m, not 0.5 m) a scale held 0.3 % off on an 80 m "
-                                     "field bent the map (anchors 0.19 m off against 0.03 m)")
     bias_tie_sigma: float = knob(1e-4, **_POS, why="the tie b' = b / s at the switch to native "
                                  "ranges (m): tight, it is an identity, not a measurement")
     scale_history: int = knob(20000, lo=100, hi=10 ** 8, why="latest ranges the window's scale is "

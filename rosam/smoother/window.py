@@ -184,7 +184,7 @@ class Window:
 
     def _scale_settled(self) -> bool:
         """The scale's marginal sigma below range.scale_sigma_native (every calibration), and
-        small against the range noise at the longest range (anchors.native_scale_sigma).
+        small against the range noise (anchors.native_scale_sigma).
         Never without odometry: the re-fit holds the keyframes fixed, and random-walk poses
         do not pin the metric scale as odometry does."""
         thr = self.anchors.native_scale_sigma()
