@@ -184,10 +184,9 @@ class Anchors:
         the data shows to be tighter, so the held scale's error stays as small against its
         noise (a held scale counts as exact, and its error bends the map)."""
         r = self.cfg.range
-        if not self.noise.use:
-            return r.scale_sigma_native  # a constant sigma: as it was tuned with
-        if not self.noise.ready:
+        if self.noise.use and not self.noise.ready:
             return 0.0  # not before the range noise is known: native is for the rest of the run
+        # noise.sigma is range.sigma unless the data's estimate is in use
         return r.scale_sigma_native * min(1.0, self.noise.sigma / r.sigma)
 
     def _held_scale(self, rec: RangeRecord, ck: int, d: float) -> None:
