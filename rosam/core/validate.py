@@ -123,6 +123,11 @@ def usable(ev) -> bool:
     """Whether an estimator can use ``ev`` at all (types, finite values, a range >= 0 and its
     own sigma, if any, positive): the check an estimator runs per event for callers that feed
     it without the stream guard. ``event_problem`` without the plausibility limits."""
+    if type(ev) is OdometryEvent and ev.cov is None:  # the every-event case, written out
+        t, dx, dy, dth = ev.t, ev.dx, ev.dy, ev.dtheta
+        if type(t) is float and type(dx) is float and type(dy) is float and type(dth) is float:
+            isfinite = math.isfinite
+            return isfinite(t) and isfinite(dx) and isfinite(dy) and isfinite(dth)
     return event_problem(ev, NO_LIMITS) is None and not (type(ev) is RangeEvent and range_sigma_problem(ev))
 
 

@@ -158,8 +158,8 @@ class Anchors:
         y = rec.z - (s * d + b)
         self._held_scale(rec, ck, d)
         P = pose_cov if pose_cov is not None else self._recovery_cov()
-        Pa = self.cov.get(a, np.eye(2))
-        v = 0.5 * (P[0, 0] + P[1, 1] + Pa[0, 0] + Pa[1, 1])  # one direction's share, isotropic
+        Pa = self.cov.get(a)
+        v = 0.5 * (P[0, 0] + P[1, 1] + (Pa[0, 0] + Pa[1, 1] if Pa is not None else 2.0))  # one direction's share, isotropic
         if self.cfg.range.near_field:
             rec.sigma = near_field_sigma(rec.sigma, d, v)
         S = rec.sigma ** 2 + s * s * v

@@ -25,39 +25,73 @@ class MotionNoise:
         self.qtr = sigma_theta_per_sqrt_rad ** 2
         self.floor2 = floor ** 2
 
-    def step_cov(self, distance: float, dheading: float) -> np.ndarray:
+    def step_cov(self, distance: float, dheading: float) -> tuple[float, float, float]:
+        """The step's variances (x, y, theta), a diagonal covariance."""
         d, h = abs(distance), abs(dheading)
         vxy = self.qxy * d + self.floor2
-        vth = self.qtm * d + self.qtr * h + self.floor2
-        return np.array([[vxy, 0.0, 0.0], [0.0, vxy, 0.0], [0.0, 0.0, vth]])
+        return vxy, vxy, self.qtm * d + self.qtr * h + self.floor2
 
 
 class Increment:
-    """Relative pose from a keyframe to now, with its covariance, built step by step."""
+    """Relative pose from a keyframe to now, with its covariance, built step by step. Kept as
+    floats (the covariance as its upper triangle): this runs after every odometry event, where
+    3x3 numpy products cost more than their arithmetic. ``xyt`` is the pose as a tuple; ``pose``
+    and ``cov`` give arrays."""
 
-    __slots__ = ("pose", "cov", "distance")
+    __slots__ = ("xyt", "_c", "distance")
 
     def __init__(self):
-        self.pose = np.zeros(3)
-        self.cov = np.zeros((3, 3))
+        self.xyt = (0.0, 0.0, 0.0)
+        self._c = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # c00 c01 c02 c11 c12 c22
         self.distance = 0.0
 
-    def add(self, step, step_cov: np.ndarray) -> None:
-        """Compose one step (x, y, theta): se2.adjoint_inverse and se2.compose written out,
-        the same arithmetic, without their calls (this runs after every odometry event)."""
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array(self.xyt)
+
+    @pose.setter
+    def pose(self, p) -> None:
+        self.xyt = (float(p[0]), float(p[1]), float(p[2]))
+
+    @property
+    def cov(self) -> np.ndarray:
+        a, b, c, d, e, f = self._c
+        return np.array([[a, b, c], [b, d, e], [c, e, f]])
+
+    @cov.setter
+    def cov(self, m) -> None:
+        m = np.asarray(m, dtype=float)
+        self._c = (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]), float(m[1, 1]), float(m[1, 2]), float(m[2, 2]))
+
+    def var_xy(self) -> float:
+        """Half the position variance's trace: the isotropic share a range adds to its sigma."""
+        return 0.5 * (self._c[0] + self._c[3])
+
+    def add(self, step, step_cov) -> None:
+        """Compose one step (x, y, theta) with its covariance (3x3, or the three variances of a
+        diagonal one): se2.compose and Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B (right
+        perturbations) written out."""
         x, y, th = step
         c, s = math.cos(th), math.sin(th)
-        # T = A * B: Sigma_T = Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B (right perturbations).
-        J = np.array([[c, s, s * x - c * y], [-s, c, c * x + s * y], [0.0, 0.0, 1.0]])
-        self.cov = J @ self.cov @ J.T + step_cov
-        px, py, pth = self.pose.tolist()  # floats: unpacking an ndarray costs more than the maths
+        u, v = s * x - c * y, c * x + s * y  # J = [[c, s, u], [-s, c, v], [0, 0, 1]]
+        S00, S01, S02, S11, S12, S22 = self._c
+        m00, m01, m02 = c * S00 + s * S01 + u * S02, c * S01 + s * S11 + u * S12, c * S02 + s * S12 + u * S22
+        m10, m11, m12 = -s * S00 + c * S01 + v * S02, -s * S01 + c * S11 + v * S12, -s * S02 + c * S12 + v * S22
+        n00, n01, n11 = m00 * c + m01 * s + m02 * u, -m00 * s + m01 * c + m02 * v, -m10 * s + m11 * c + m12 * v
+        if type(step_cov) is tuple:
+            q00, q11, q22 = step_cov
+            self._c = (n00 + q00, n01, m02, n11 + q11, m12, S22 + q22)
+        else:
+            q = step_cov
+            self._c = (n00 + q[0][0], n01 + q[0][1], m02 + q[0][2], n11 + q[1][1], m12 + q[1][2], S22 + q[2][2])
+        px, py, pth = self.xyt
         ca, sa = math.cos(pth), math.sin(pth)
-        self.pose = np.array([px + ca * x - sa * y, py + sa * x + ca * y, (pth + th + math.pi) % (2.0 * math.pi) - math.pi])
+        self.xyt = (px + ca * x - sa * y, py + sa * x + ca * y, (pth + th + math.pi) % (2.0 * math.pi) - math.pi)
         self.distance += math.hypot(x, y)
 
     def copy(self) -> "Increment":
         c = Increment()
-        c.pose, c.cov, c.distance = self.pose.copy(), self.cov.copy(), self.distance
+        c.xyt, c._c, c.distance = self.xyt, self._c, self.distance
         return c
 
 

@@ -54,14 +54,16 @@ class RangeNoise:
         if self.on:
             self._pending.append((rec, y))
 
-    def after_update(self, isam, anchors) -> None:
-        """The residuals of the ranges the update took, at its estimate."""
+    def after_update(self, isam, anchors, track) -> None:
+        """The residuals of the ranges the update took, at its estimate (the newest keyframe's
+        as the window has just read it into ``track``)."""
         pending, self._pending = self._pending, []
         if isam is None or not pending:
             return
         before = self._post.samples
+        newest = len(track) - 1
         for rec, y in pending:
-            r = _residual(isam, anchors, rec)
+            r = _residual(isam, anchors, rec, track.kf_pose[newest] if rec.k == newest else None)
             if r is None:
                 continue
             self._prior.add(y)
@@ -93,16 +95,18 @@ class RangeNoise:
                 rec.noise = self.sigma
 
 
-def _residual(isam, anchors, rec) -> float | None:
-    try:
-        p = isam.calculateEstimatePose2(X(rec.k))
-    except (RuntimeError, ValueError, IndexError):  # marginalised or a rebuilt window: no sample
-        return None
-    th = p.theta()
+def _residual(isam, anchors, rec, pose=None) -> float | None:
+    if pose is None:
+        try:
+            p = isam.calculateEstimatePose2(X(rec.k))
+        except (RuntimeError, ValueError, IndexError):  # marginalised or a rebuilt window: no sample
+            return None
+        pose = (p.x(), p.y(), p.theta())
+    px, py, th = pose
     c, s_ = math.cos(th), math.sin(th)
     ax, ay = anchors.xy[rec.anchor]
     scale, bias = anchors.calib[anchors.key(rec.anchor)]
     ox, oy = rec.offset
-    d = math.hypot(p.x() + c * ox - s_ * oy - ax, p.y() + s_ * ox + c * oy - ay)
+    d = math.hypot(px + c * ox - s_ * oy - ax, py + s_ * ox + c * oy - ay)
     r = rec.z - (scale * d + bias)
     return r if math.isfinite(r) else None

@@ -84,7 +84,7 @@ class Smoother:
             if self._update_due:
                 self._update_due = False
                 self.window.update()
-                self.anchors.noise.after_update(self.window.isam, self.anchors)
+                self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
             self._t_last = event.t
         except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
             self._error(e)

@@ -84,16 +84,17 @@ class Track:
         t_prev = self.t_odo if self.t_odo is not None else self.kf_t[-1]
         dt = ev.t - t_prev
         step = (ev.dx, ev.dy, ev.dtheta)
+        var = self.inc.var_xy()
         for r in self.pending:
             f = (r.t - t_prev) / dt if dt > 0 else 1.0
-            yield self.place(r, compose(self.inc.pose, interpolate_step(step, f)), self.inc.cov)
+            yield self.place(r, compose(self.inc.xyt, interpolate_step(step, f)), var)
         self.pending.clear()
         cov = ev.cov_matrix() if ev.cov is not None else self.motion.step_cov(math.hypot(ev.dx, ev.dy), ev.dtheta)
         self.inc.add(step, cov)
         self.t_odo = ev.t
         self._t.append(ev.t)
         self._k.append(len(self.kf_pose) - 1)
-        self._rel.append(self.inc.pose)
+        self._rel.append(self.inc.xyt)
         if ev.t - self.kf_t[-1] >= self.wcfg.keyframe_s or self.inc.distance >= self.wcfg.keyframe_m:
             yield self.new_keyframe(ev.t)
 
@@ -120,7 +121,7 @@ class Track:
             if ev.t <= self.kf_t[-1] and not self.pending:
                 # Stamped with the newest keyframe (a device reports a round of anchors in one
                 # line, one arrival stamp): on it now, so the round's pose has the whole round.
-                yield self.place(ev, (0.0, 0.0, 0.0), self.inc.cov)
+                yield self.place(ev, (0.0, 0.0, 0.0), self.inc.var_xy())
             else:
                 self.pending.append(ev)
             return
@@ -150,7 +151,7 @@ class Track:
         th = self.kf_pose[-1][2]
         for r in self.pending:
             back = self._to_body(-v * (self.kf_t[-1] - r.t), th)
-            yield self.place(r, (back[0], back[1], 0.0), self.inc.cov)
+            yield self.place(r, (back[0], back[1], 0.0), self.inc.var_xy())
         self.pending.clear()
 
     def velocity(self) -> np.ndarray:
@@ -176,13 +177,14 @@ class Track:
         if force or self.pending[-1].t - t_odo > self.ocfg.no_odometry_after_s:
             pending, self.pending = self.pending, []
             for r in pending:
-                yield self.place(r, self.inc.pose, self.inc.cov)
+                yield self.place(r, self.inc.pose, self.inc.var_xy())
 
-    def place(self, ev: RangeEvent, rel: np.ndarray, rel_cov: np.ndarray) -> RangeRecord:
-        """The range on the latest keyframe at offset ``rel``; its stated sigma when given, else
-        the current estimate (a factor keeps the sigma it was made with)."""
+    def place(self, ev: RangeEvent, rel, rel_var: float) -> RangeRecord:
+        """The range on the latest keyframe at offset ``rel`` whose isotropic position
+        variance is ``rel_var``; its stated sigma when given, else the current estimate (a
+        factor keeps the sigma it was made with)."""
         sigma = ev.sigma if ev.sigma else self.range_noise.sigma
-        sigma_eff = math.sqrt(sigma ** 2 + 0.5 * (rel_cov[0, 0] + rel_cov[1, 1]))
+        sigma_eff = math.sqrt(sigma ** 2 + rel_var)
         return RangeRecord(len(self.kf_pose) - 1, ev.anchor, np.array(rel[:2]), float(ev.range), sigma_eff,
                            float(ev.t), ev.sigma if ev.sigma else None, None if ev.sigma else sigma)
 
@@ -200,10 +202,13 @@ class Track:
 
     def new_keyframe(self, t: float) -> BetweenRecord:
         i = len(self.kf_pose)
-        rel, cov = self.inc.pose.copy(), self.inc.cov.copy()
-        cov = cov + np.eye(3) * self.ocfg.sigma_floor ** 2
+        rel, cov = self.inc.pose, self.inc.cov
+        f2 = self.ocfg.sigma_floor ** 2
+        cov[0, 0] += f2
+        cov[1, 1] += f2
+        cov[2, 2] += f2
         self.kf_t.append(t)
-        self.kf_pose.append(compose(self.kf_pose[-1], rel))
+        self.kf_pose.append(compose(self.kf_pose[-1], self.inc.xyt))
         self._step.append(rel)
         base = self.kf_cov if self.kf_cov is not None else self.start_cov
         J = adjoint_inverse(rel)
