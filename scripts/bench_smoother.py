@@ -2,8 +2,10 @@
 """Benchmark of the rosam smoother (figures for the README; not a test).
 
   bench_smoother.py hot        Plaza1 (or --source) without refine, in one run: rosam's
-                               process() time, the same factor stream replayed on a bare
-                               IncrementalFixedLagSmoother (the gtsam-alone floor), a port of
+                               process() time (gtsam's update, the marginals, the rest), the
+                               same factor stream replayed on a bare
+                               IncrementalFixedLagSmoother (the gtsam-alone floor; also with
+                               the newest pose read after each update), a port of
                                GTSAM's RangeISAMExample (range_isam_example.py), the ratios,
                                per-update p99, the slowest process() call; and `rosam run
                                plaza2` whole process against its estimator time
@@ -246,8 +248,10 @@ def gtsam_copy(obj):
     return gtsam.NonlinearFactorGraph(obj) if isinstance(obj, gtsam.NonlinearFactorGraph) else gtsam.Values(obj)
 
 
-def replay(ops, cfg):
-    """The stream on bare IncrementalFixedLagSmoothers: (CPU s, wall s) of the update calls."""
+def replay(ops, cfg, read_newest: bool = False):
+    """The stream on bare IncrementalFixedLagSmoothers: (CPU s, wall s) of the update calls.
+    ``read_newest``: after each update also read the newest pose, as an online estimator must
+    to output it (iSAM2 back-substitutes lazily, on that read)."""
     import gtsam
     cpu = wall = 0.0
     isam = None
@@ -265,6 +269,8 @@ def replay(ops, cfg):
             isam.update(graph, values, stamps, remove)
         else:
             isam.update(graph, values, stamps)
+        if read_newest:
+            isam.calculateEstimatePose2(max(k for k in stamps if gtsam.Symbol(k).chr() == ord("x")))
         cpu, wall = cpu + time.thread_time() - c0, wall + time.perf_counter() - w0
     return cpu, wall
 
@@ -290,10 +296,30 @@ def whole_run(spec: str, cache: str | None = None):
 
 def bench_hot(args):
     from range_isam_example import run_example
-    src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
+    from rosam.smoother.window import Window
+    parts = {"solver_update": 0.0, "marginals": 0.0}
+    originals = {name: getattr(Window, name) for name in parts}
+
+    def timed(name):
+        def call(*a):
+            c0 = time.thread_time()
+            try:
+                return originals[name](*a)
+            finally:
+                parts[name] += time.thread_time() - c0
+        return call
+
+    for name in parts:
+        setattr(Window, name, timed(name))
+    try:
+        src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
+    finally:
+        for name, f in originals.items():
+            setattr(Window, name, f)
     m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
     ops = floor_stream(args.source)
     f_cpu, f_wall = replay(ops, Config().rosam)
+    fr_cpu, _ = replay(ops, Config().rosam, read_newest=True)
     c0 = time.process_time()
     ex_wall, rows = run_example(open_source(args.source, None))
     ex_cpu = time.process_time() - c0
@@ -302,8 +328,11 @@ def bench_hot(args):
     r_cpu, r_wall = float(cpu.sum()), float(wall.sum())
     print(f"{args.source} without refine: wall and CPU time of this thread (CPU is the figure on a shared machine)")
     print(f"  rosam process() total          wall {r_wall:6.2f} s  CPU {r_cpu:6.2f} s   (final ATE {m_online:.3f} m)")
+    print(f"    of which gtsam's update {parts['solver_update']:.2f} s, the periodic marginals {parts['marginals']:.2f} s, "
+          f"the rest (rosam's Python, factor building, the window read) {r_cpu - parts['solver_update'] - parts['marginals']:.2f} s")
     print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {e_cpu:6.2f} s")
     print(f"  gtsam-alone floor (replay)     wall {f_wall:6.2f} s  CPU {f_cpu:6.2f} s   ({sum(o[0] == 'update' for o in ops)} updates)")
+    print(f"    the same replay reading the newest pose after each update: CPU {fr_cpu:6.2f} s (ratio {r_cpu / fr_cpu:.2f})")
     print(f"  GTSAM RangeISAMExample port    wall {ex_wall:6.2f} s  CPU {ex_cpu:6.2f} s   (ATE {ex_ate:.3f} m)")
     print(f"  rosam / floor                  wall {r_wall / f_wall:6.2f}    CPU {r_cpu / f_cpu:6.2f}     (target <= 1.5)")
     print(f"  rosam / example                wall {r_wall / ex_wall:6.2f}    CPU {r_cpu / ex_cpu:6.2f}     (target <= 0.5)")
