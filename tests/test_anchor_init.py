@@ -305,3 +305,30 @@ def test_ranges_that_contradict_their_stated_sigma_leave_the_anchor_pending():
             assert np.linalg.norm(res.xy - anchor) < 0.2 and "A" not in pending
         else:
             assert "ranges disagree with dead reckoning" in pending["A"]
+
+
+def test_a_fit_that_is_not_accepted_says_why_it_waits():
+    """The estimate's `pending` names what holds an anchor back, not "collecting ranges" once
+    there are enough: a valley too long for the entry, a fit too uncertain, too few inliers."""
+    from rosam.smoother.anchor_init import AnchorInitializer
+    from rosam.smoother.config import AnchorInitConfig
+
+    rng = np.random.default_rng(7)
+    anchor = np.array([4.0, 9.0])
+    s = np.linspace(0, 2 * np.pi, 120)
+    path = np.column_stack([5 + 6 * np.cos(s), 5 + 4 * np.sin(s)])
+    r = np.linalg.norm(path - anchor, axis=1) + rng.normal(0, 0.1, len(s))
+    r[::3] += 4.0  # a third of them NLOS
+    for cfg, why in [(AnchorInitConfig(), None),
+                     (AnchorInitConfig(max_extent_m=1e-3), "cost valley"),
+                     (AnchorInitConfig(max_sigma_m=1e-4), "fit too uncertain"),
+                     (AnchorInitConfig(min_inlier_fraction=0.9), "too few ranges fit")]:
+        init = AnchorInitializer(cfg, robust_scale_m=0.5)
+        for k in range(len(s)):
+            init.add("A", path[k], r[k], float(k))
+            res = init.try_initialize("A")
+        pending = init.pending(set())
+        if why is None:
+            assert res is not None and np.linalg.norm(res.xy - anchor) < 1.0 and not pending
+        else:
+            assert res is None and why in pending["A"], pending

@@ -158,6 +158,13 @@ class AnchorInitializer:
     def _good(self, res: AnchorInit) -> bool:
         return res.fit_sigma_m <= self.cfg.max_sigma_m and res.inlier_fraction >= self.cfg.min_inlier_fraction
 
+    def _not_good(self, res: AnchorInit) -> str:
+        cfg = self.cfg
+        if res.fit_sigma_m > cfg.max_sigma_m:
+            return f"fit too uncertain ({res.fit_sigma_m:.2f} m > anchor_init.max_sigma_m = {cfg.max_sigma_m:g} m)"
+        return (f"too few ranges fit ({res.inlier_fraction:.0%} within the robust scale < "
+                f"anchor_init.min_inlier_fraction = {cfg.min_inlier_fraction:.0%})")
+
     def pending(self, entered) -> dict[str, str]:
         """Anchors ranged but not fixed yet, each with the reason."""
         out = {}
@@ -213,6 +220,8 @@ class AnchorInitializer:
             if not extent <= cfg.max_extent_m:
                 # Not fixed yet: report it as ambiguous (the valley is the alternative).
                 ambiguous = True
+                tr.reason = (f"the fit's cost valley is {extent:.1f} m long (> anchor_init.max_extent_m = "
+                             f"{cfg.max_extent_m:g} m): the ranges do not pin it yet")
         out = AnchorInit(anchor=anchor, xy=best.xy.copy(), cov=best.cov.copy(),
                          hypotheses=[h.xy.copy() for h in plausible], ambiguous=ambiguous,
                          inlier_fraction=best.inlier_fraction,
@@ -220,4 +229,6 @@ class AnchorInitializer:
         out.fit_sigma_m = float(math.sqrt(max(np.linalg.eigvalsh(out.cov)[-1], 0.0)))
         if cfg.scale_sigma > 0:
             out.cov = out.cov + scale_consider_cov(out.xy, p, r, cfg.scale_sigma, 3.0 * self.robust_scale_m)
+        if not ambiguous and not self._good(out):
+            tr.reason = self._not_good(out)
         return out
