@@ -81,3 +81,23 @@ def test_a_range_over_an_anchor_gets_the_second_order_term_of_its_distance():
         want = math.sqrt(sigma ** 2 + second_order.var())
         assert near_field_sigma(sigma, d, var_t) == pytest.approx(want, rel=0.01)
     assert math.isfinite(near_field_sigma(sigma, 0.0, var_t))  # on the anchor: large, never inf
+
+
+def test_the_start_up_batch_stops_at_its_work_budget_not_at_a_clock():
+    """The start-up batch and its restarts are bounded by factor linearisations, so a busy or
+    slow machine stops where this one does: with room, both restarts run; with a budget one
+    iteration's worth, none does, and the estimate is still finite and close."""
+    from rosam.smoother.smoother import Smoother
+
+    events, truth = circle_events(duration=60.0)
+    runs = {}
+    for budget in (50000, 1):
+        sm = Smoother(FINE(startup={"max_batch_linearisations": budget}),
+                      EstimatorContext(start_pose=tuple(truth[0, 1:])))
+        feed(sm, events)
+        runs[budget] = sm
+    room, tight = runs[50000].stats.extra, runs[1].stats.extra
+    assert len(room["startup_offset_starts"]) == 2 and "startup_batch_budget_spent" not in room
+    assert tight["startup_offset_starts"] == [] and tight["startup_batch_budget_spent"] is True
+    assert position_rmse(runs[1].final_trajectory(), truth) < 0.3
+    assert position_rmse(runs[50000].final_trajectory(), truth) < 0.3

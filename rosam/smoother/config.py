@@ -142,9 +142,12 @@ class StartupConfig:
                                           "the anchors' distances and the window drifts into a "
                                           "wrong basin; released once the path bends; 0: never held")
     calib_hold_sigma: float = knob(1e-3, **_POS, why="sigma of the hold")
-    max_batch_s: float = knob(2.0, **_POS, why="wall-time budget of the start-up batch and its "
-                              "restarts (best so far kept): with many anchors one process() call "
-                              "stalled for seconds")
+    max_batch_linearisations: int = knob(50000, lo=1, hi=10 ** 9, why="work budget of the "
+                                         "start-up batch and its restarts, in factor "
+                                         "linearisations (LM iterations x factors; best so far "
+                                         "kept): with many anchors one process() call stalled "
+                                         "for seconds. About 2 s here; a budget of work, not of "
+                                         "wall time, gives every machine the same result")
     offset_starts: tuple = knob((-1.0, 1.0), why="the start-up batch is also started from anchors "
                                 "multilaterated on ranges corrected by these offsets (in offset "
                                 "prior sigmas); the lowest robust cost wins: the initialiser's "

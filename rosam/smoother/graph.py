@@ -114,23 +114,44 @@ def between(rec: BetweenRecord, lo: int = 0):
     return F.between_factor(X(rec.i), X(rec.j), rec.rel, rec.cov)
 
 
+class WorkBudget:
+    """Factor linearisations (iterations x factors) a batch may spend: a bound on one call's
+    cost that stops at the same point on any machine, where a wall-time deadline stops a slow
+    or busy machine earlier and so gives it another result."""
+
+    def __init__(self, linearisations: float):
+        self.left = float(linearisations)
+
+    def spend(self, n: int) -> None:
+        self.left -= n
+
+    @property
+    def spent(self) -> bool:
+        return self.left <= 0
+
+
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                        max_iterations: int = 100, deadline: float | None = None) -> gtsam.Values:
-    """Batch LM. With ``deadline`` (a time.monotonic() instant) the iterations are driven
-    from here and stop at it, returning the values reached so far: LM never increases the
-    error, so an early stop is never worse than ``initial``. (gtsam's optimize() has no
-    wall-time limit; from a bad start on a long log one iteration can take seconds.)"""
+                        max_iterations: int = 100, deadline: float | None = None,
+                        budget: WorkBudget | None = None) -> gtsam.Values:
+    """Batch LM. With ``deadline`` (a time.monotonic() instant) or ``budget`` the iterations
+    are driven from here and stop at it, returning the values reached so far: LM never
+    increases the error, so an early stop is never worse than ``initial``. (gtsam's optimize()
+    has no such limit; from a bad start on a long log one iteration can take seconds.)"""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(1e-6)
     params.setAbsoluteErrorTol(1e-6)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
-    if deadline is None:
+    if deadline is None and budget is None:
         return opt.optimize()
     prev = opt.error()
     upper = params.getlambdaUpperBound()
-    while opt.iterations() < max_iterations and time.monotonic() < deadline:
+    size = graph.size()
+    while opt.iterations() < max_iterations and (deadline is None or time.monotonic() < deadline) \
+            and not (budget is not None and budget.spent):
         opt.iterate()
+        if budget is not None:
+            budget.spend(size)
         cur = opt.error()
         if gtsam.checkConvergence(params, prev, cur) or opt.lambda_() >= upper:
             break

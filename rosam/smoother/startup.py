@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import gtsam
 import numpy as np
@@ -26,7 +25,7 @@ from rosam.core.multilateration import straightness
 from rosam.core.trilateration import StartFinder
 
 from . import factors as F
-from .graph import L, adopt, full_graph, levenberg_marquardt
+from .graph import L, WorkBudget, adopt, full_graph, levenberg_marquardt
 from .window import SOLVER_ERRORS
 
 
@@ -186,8 +185,8 @@ class Startup:
         (wrong-signed offset, scale < 1, anchors metres off). The lowest joint robust cost
         wins; no ground truth involved."""
         iters = self.cfg.refine.max_iterations
-        deadline = time.monotonic() + self.scfg.max_batch_s  # one process() call must not stall
-        best = levenberg_marquardt(graph, values, iters, deadline)
+        budget = WorkBudget(self.scfg.max_batch_linearisations)  # one process() call must not stall
+        best = levenberg_marquardt(graph, values, iters, budget=budget)
         best_cost = graph.error(best)
         an = self.anchors
         unknown = [a for a in an.index if a not in an.known]
@@ -195,8 +194,8 @@ class Startup:
             return best
         tried = []
         for f in self.scfg.offset_starts:
-            if time.monotonic() >= deadline:
-                self.stats.extra["startup_batch_timed_out"] = True
+            if budget.spent:
+                self.stats.extra["startup_batch_budget_spent"] = True
                 break
             b0 = float(f) * self.cfg.range.offset_prior_sigma
             v = gtsam.Values(values)
@@ -210,7 +209,7 @@ class Startup:
                 for ck in an.calib:
                     v.update(ck, np.array([1.0, b0]))
                 try:
-                    res = levenberg_marquardt(graph, v, iters, deadline)
+                    res = levenberg_marquardt(graph, v, iters, budget=budget)
                 except SOLVER_ERRORS:
                     continue
                 cost = graph.error(res)
