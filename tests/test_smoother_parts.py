@@ -101,3 +101,19 @@ def test_the_start_up_batch_stops_at_its_work_budget_not_at_a_clock():
     assert tight["startup_offset_starts"] == [] and tight["startup_batch_budget_spent"] is True
     assert position_rmse(runs[1].final_trajectory(), truth) < 0.3
     assert position_rmse(runs[50000].final_trajectory(), truth) < 0.3
+
+
+def test_full_isam2_keeps_the_joint_scale():
+    """Nothing is marginalised in full iSAM2, so the native switch (which hands the joint
+    calibration's information over as it ages out of the window) never happens there: the
+    older ranges and the newer would sit under two different scales."""
+    from rosam.smoother.smoother import Smoother
+
+    events, truth = circle_events(duration=120.0)
+    ctx = dict(start_pose=tuple(truth[0, 1:]))
+    window = Smoother(FINE(range={"sigma_from_data": "report"}), EstimatorContext(**ctx))
+    full = Smoother(FINE(range={"sigma_from_data": "report"}, window={"full_isam2": True}), EstimatorContext(**ctx))
+    feed(window, events)
+    feed(full, events)
+    assert "native_ranges_after_s" in window.stats.extra and "native_ranges_after_s" not in full.stats.extra
+    assert position_rmse(full.final_trajectory(), truth) <= position_rmse(window.final_trajectory(), truth) + 0.01

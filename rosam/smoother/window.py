@@ -186,10 +186,15 @@ class Window:
         """The scale's marginal sigma below range.scale_sigma_native (every calibration), and
         small against the range noise (anchors.native_scale_sigma).
         Never without odometry: the re-fit holds the keyframes fixed, and random-walk poses
-        do not pin the metric scale as odometry does."""
+        do not pin the metric scale as odometry does. Never in full iSAM2 either: nothing is
+        marginalised there, so the joint variable would stay in the graph under the older
+        ranges beside the held scale under the newer ones, two scales pulling apart (Plaza1
+        online ATE 0.387 -> 0.684 m)."""
+        if self.track.range_only or self.wcfg.full_isam2:
+            return False
         thr = self.anchors.native_scale_sigma()
         cc = self.anchors.calib_cov
-        return not self.track.range_only and bool(cc) and all(c[0, 0] ** 0.5 <= thr for c in cc.values())
+        return bool(cc) and all(c[0, 0] ** 0.5 <= thr for c in cc.values())
 
     def _read_leaving(self, t_cut: float) -> int:
         """Keyframes the next update will marginalise (stamped before t_cut, as the fixed-lag
