@@ -156,14 +156,17 @@ class AnchorInitializer:
         return straightness(p), baseline_m(p)
 
     def _good(self, res: AnchorInit) -> bool:
-        return res.fit_sigma_m <= self.cfg.max_sigma_m and res.inlier_fraction >= self.cfg.min_inlier_fraction
+        return not self._why_not_good(res)
 
-    def _not_good(self, res: AnchorInit) -> str:
+    def _why_not_good(self, res: AnchorInit) -> str:
+        """Why an unambiguous fit is not trusted yet, or "" when it is."""
         cfg = self.cfg
-        if res.fit_sigma_m > cfg.max_sigma_m:
+        if not res.fit_sigma_m <= cfg.max_sigma_m:  # NaN is not trusted either
             return f"fit too uncertain ({res.fit_sigma_m:.2f} m > anchor_init.max_sigma_m = {cfg.max_sigma_m:g} m)"
-        return (f"too few ranges fit ({res.inlier_fraction:.0%} within the robust scale < "
-                f"anchor_init.min_inlier_fraction = {cfg.min_inlier_fraction:.0%})")
+        if not res.inlier_fraction >= cfg.min_inlier_fraction:
+            return (f"too few ranges fit ({res.inlier_fraction:.0%} within the robust scale < "
+                    f"anchor_init.min_inlier_fraction = {cfg.min_inlier_fraction:.0%})")
+        return ""
 
     def pending(self, entered) -> dict[str, str]:
         """Anchors ranged but not fixed yet, each with the reason."""
@@ -229,6 +232,6 @@ class AnchorInitializer:
         out.fit_sigma_m = float(math.sqrt(max(np.linalg.eigvalsh(out.cov)[-1], 0.0)))
         if cfg.scale_sigma > 0:
             out.cov = out.cov + scale_consider_cov(out.xy, p, r, cfg.scale_sigma, 3.0 * self.robust_scale_m)
-        if not ambiguous and not self._good(out):
-            tr.reason = self._not_good(out)
+        if not ambiguous:
+            tr.reason = self._why_not_good(out)
         return out

@@ -146,8 +146,8 @@ class StartupConfig:
                                          "start-up batch and its restarts, in factor "
                                          "linearisations (LM iterations x factors; best so far "
                                          "kept): with many anchors one process() call stalled "
-                                         "for seconds. About 2 s here; a budget of work, not of "
-                                         "wall time, gives every machine the same result")
+                                         "for seconds; a budget of work, not of wall time, gives "
+                                         "every machine the same result")
     offset_starts: tuple = knob((-1.0, 1.0), why="the start-up batch is also started from anchors "
                                 "multilaterated on ranges corrected by these offsets (in offset "
                                 "prior sigmas); the lowest robust cost wins: the initialiser's "

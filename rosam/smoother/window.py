@@ -188,8 +188,7 @@ class Window:
         Never without odometry: the re-fit holds the keyframes fixed, and random-walk poses
         do not pin the metric scale as odometry does. Never in full iSAM2 either: nothing is
         marginalised there, so the joint variable would stay in the graph under the older
-        ranges beside the held scale under the newer ones, two scales pulling apart (Plaza1
-        online ATE 0.387 -> 0.684 m)."""
+        ranges beside the held scale under the newer ones, two scales pulling apart."""
         if self.track.range_only or self.wcfg.full_isam2:
             return False
         thr = self.anchors.native_scale_sigma()
