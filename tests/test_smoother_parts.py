@@ -117,3 +117,36 @@ def test_full_isam2_keeps_the_joint_scale():
     feed(full, events)
     assert "native_ranges_after_s" in window.stats.extra and "native_ranges_after_s" not in full.stats.extra
     assert position_rmse(full.final_trajectory(), truth) <= position_rmse(window.final_trajectory(), truth) + 0.01
+
+
+def test_keyframes_with_only_odometry_wait_for_a_range():
+    """A keyframe that brings only its odometry is solved with the next range (or after
+    window.odometry_only_wait_s): its pose is the odometry's meanwhile, its covariance the
+    odometry's prediction from the last solved keyframe. Through a 12 s range outage the
+    estimates stay with those of a window that solves every keyframe, with fewer updates."""
+    from rosam.smoother.smoother import Smoother
+
+    events, truth = circle_events(duration=60.0)
+    events = [e for e in events if not (isinstance(e, RangeEvent) and 30.0 <= e.t < 42.0)]
+    runs = {}
+    for wait in (5.0, 0.0):
+        sm = Smoother(FINE(window={"odometry_only_wait_s": wait}), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+        online = {}
+        for ev in events:
+            sm.process(ev)
+            e = sm.estimate()
+            if isinstance(ev, OdometryEvent) and e is not None:
+                online[ev.t] = (e.pose, e.cov)
+        sm.finish()
+        runs[wait] = sm, online
+    (lazy, online), (eager, online0) = runs[5.0], runs[0.0]
+    keyframes = lazy.stats.extra["keyframes"]
+    assert lazy.stats.extra["updates"] < eager.stats.extra["updates"] - 10
+    assert eager.stats.extra["updates"] >= keyframes - 15  # the start-up batch takes the first ones
+    gap = [t for t in online if 30.0 <= t < 42.0]
+    for t in gap:
+        (p, c), (p0, c0) = online[t], online0[t]
+        assert np.all(np.isfinite(p)) and np.all(np.isfinite(c))
+        assert np.abs(p - p0).max() < 0.02
+        assert np.abs(c - c0).max() < 0.05 * np.abs(c0).max()
+    assert abs(position_rmse(lazy.final_trajectory(), truth) - position_rmse(eager.final_trajectory(), truth)) < 0.005

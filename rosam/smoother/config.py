@@ -25,6 +25,11 @@ class WindowConfig:
                              "not by odometry rate")
     keyframe_m: float = knob(2.0, **_POS, why="... or every keyframe_m driven, whichever first: a "
                              "fast robot keeps its range geometry")
+    odometry_only_wait_s: float = knob(5.0, **_NONNEG, why="a keyframe that brings only its "
+                                       "odometry waits up to this long (at most half the lag) for "
+                                       "a range before the solver takes it: its pose is the "
+                                       "odometry's either way, and an update that adds nothing "
+                                       "else costs as much as one that does (0: every keyframe)")
     relinearize_threshold: float = knob(0.05, **_POS, why="iSAM2 relinearises a variable that "
                                         "moved more than this")
     relinearize_skip: int = knob(1, lo=1, hi=100, why="relinearisation checked every N updates; "

@@ -6,8 +6,8 @@ parts with one job each.
   start-up    ``StartHold`` (no start pose: held until the ranges fix it), ``Startup``
               (dead-reckoned keyframes until enough anchors are fixed, then one batch) and
               ``CalibrationHold`` (startup.py)
-  window      ``Window`` (window.py): one iSAM2 fixed-lag update per keyframe, marginals,
-              recovery
+  window      ``Window`` (window.py): one iSAM2 fixed-lag update per keyframe with a range
+              (odometry-only keyframes wait), marginals, recovery
   anchors     ``Anchors`` (anchors.py): buffer, entry, gate, re-check
   track       the online pose and the final trajectory (track.py); ``refine`` (refine.py)
               solves the whole log in one batch at the end
@@ -81,7 +81,7 @@ class Smoother:
                 return
             for rec in self.track.take(event):
                 self._record(rec)
-            if self._update_due:
+            if self._update_due and self.window.worth_solving():
                 self._update_due = False
                 self.window.update()
                 self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)

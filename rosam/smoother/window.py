@@ -1,6 +1,7 @@
 """The incremental window: gtsam's IncrementalFixedLagSmoother (iSAM2 inside) with one update
-per keyframe, the estimate read back, marginals on a cadence, and recovery after a solver
-failure (a fresh window from the last good estimate).
+per keyframe that brings information (keyframes with only odometry wait for the next range,
+window.odometry_only_wait_s at most), the estimate read back, marginals on a cadence, and
+recovery after a solver failure (a fresh window from the last good estimate).
 
 Poses older than ``lag_s`` are marginalised; anchors and calibration are re-stamped at every
 update so they never leave the window. The window keeps its own factors as records (a
@@ -17,6 +18,7 @@ import numpy as np
 from . import factors as F
 from .calibration_variable import UNIT, JointCalibration, NativeCalibration
 from .graph import B, BetweenRecord, L, RangeRecord, X, adopt, between, current_values
+from .motion import adjoint_inverse, compose
 from .scale import ScaleFit
 
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
@@ -32,6 +34,8 @@ class Window:
         self.lo = 0  # oldest keyframe still in the window
         self.betweens: deque[BetweenRecord] = deque()
         self.range_recs: deque[RangeRecord] = deque()
+        self.n_solved = 0  # keyframes the solver holds (the newer ones wait for information)
+        self._wait_s = min(cfg.window.odometry_only_wait_s, 0.5 * self.lag)
         self.n_ranges = 0  # range factors added so far
         self._good_ranges = 0  # n_ranges at the last successful update
         self._new = self._fresh()
@@ -42,7 +46,7 @@ class Window:
 
     @staticmethod
     def _fresh() -> dict:
-        return {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values(), "stamps": {}}
+        return {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values(), "stamps": {}, "betweens": 0}
 
     def _make(self):
         p = gtsam.ISAM2Params()
@@ -86,6 +90,7 @@ class Window:
         for k in values.keys():
             stamps.setdefault(k, t_now)
         self.isam = self._make()
+        self.n_solved = n
         try:
             self.solver_update(graph, values, stamps)
             self.hold.note_slots(self.isam)
@@ -100,7 +105,7 @@ class Window:
     def add_keyframe(self, rec: BetweenRecord) -> None:
         self.betweens.append(rec)
         self._new["graph"].add(between(rec))
-        self._new["values"].insert(X(rec.j), gtsam.Pose2(*self.track.kf_pose[rec.j].tolist()))
+        self._new["betweens"] += 1
         self._new["stamps"][X(rec.j)] = self.track.kf_t[rec.j]
 
     def add_range(self, rec: RangeRecord) -> None:
@@ -128,11 +133,24 @@ class Window:
     def pending(self) -> bool:
         return self._new["graph"].size() > 0
 
+    def worth_solving(self) -> bool:
+        """Whether the queued factors bring information beyond odometry (a range, an anchor,
+        a prior), or keyframes have waited window.odometry_only_wait_s. A keyframe with only its
+        odometry factor changes no other variable, and its solved pose is the one the odometry
+        composes: solving for it at once would cost an update and yield nothing new."""
+        b = self._new
+        if b["graph"].size() > b["betweens"] or self.isam is None or self.track.range_only:
+            return b["graph"].size() > 0 or self.isam is None
+        return self.track.kf_t[-1] - self.track.kf_t[self.n_solved - 1] >= self._wait_s
+
     # ------------------------------------------------------------------ update
     def update(self) -> None:
         batch, self._new = self._new, self._fresh()
-        t_now = self.track.kf_t[-1]
+        t_now, n = self.track.kf_t[-1], len(self.track)
         stamps = batch["stamps"]
+        P = self.track.kf_pose
+        for j in range(self.n_solved, n):  # at their current poses (a read may have moved the chain)
+            batch["values"].insert(X(j), gtsam.Pose2(*P[j].tolist()))
         for j in self.anchors.index.values():  # re-stamp: anchors never leave the window
             stamps[L(j)] = t_now
         for ck in self.anchors.calib:
@@ -140,13 +158,14 @@ class Window:
         if self.isam is None:
             self.recover()
             return
+        n_before, self.n_solved = self.n_solved, n
         every = self.wcfg.cov_every
         release = self.hold.held and self.stats.extra["updates"] % every == 0 and self.hold.observable(self.track)
         if release:  # the path has bent: the calibration is free from here on
             self._remove_next = list(self.hold.slots)
         full = (self.stats.extra["updates"] + 1) % every == 0
         try:
-            lo = self._read_leaving(t_now - self.lag)
+            lo = self._read_leaving(t_now - self.lag, n_before)
             self.solver_update(batch["graph"], batch["values"], stamps)
             if release:
                 self.hold.release(t_now - self.track.kf_t[0])
@@ -195,12 +214,13 @@ class Window:
         cc = self.anchors.calib_cov
         return bool(cc) and all(c[0, 0] ** 0.5 <= thr for c in cc.values())
 
-    def _read_leaving(self, t_cut: float) -> int:
+    def _read_leaving(self, t_cut: float, solved: int) -> int:
         """Keyframes the next update will marginalise (stamped before t_cut, as the fixed-lag
         smoother's findKeysBefore decides) keep their estimate from before it, what a full read
-        after every update would have left them with. Returns the oldest keyframe left."""
+        after every update would have left them with. ``solved``: keyframes the solver holds
+        before it. Returns the oldest keyframe left."""
         kf_t, P, est = self.track.kf_t, self.track.kf_pose, self.isam.calculateEstimatePose2
-        i, last = self.lo, len(self.track) - 1
+        i, last = self.lo, min(solved, len(self.track) - 1)
         while i < last and kf_t[i] < t_cut:
             p = est(X(i))
             P[i] = (p.x(), p.y(), p.theta())
@@ -251,6 +271,18 @@ class Window:
         self._pop_records()
         if not adopt(est, self.lo, n, self.track, self.anchors):
             raise RuntimeError("the smoother's estimate is not finite")
+        self._recompose(n)
+
+    def _recompose(self, n: int) -> None:
+        """Keyframes waiting for the solver follow their solved predecessor by odometry."""
+        P = self.track.kf_pose
+        for rec in self._waiting(n):
+            P[rec.j] = compose(P[rec.i], rec.rel)
+
+    def _waiting(self, n: int) -> list[BetweenRecord]:
+        """The odometry records of keyframes n_solved..n-1 (not yet in the solver)."""
+        k = n - self.n_solved
+        return list(self.betweens)[len(self.betweens) - k:] if k > 0 else []
 
     def newest_marginal(self) -> np.ndarray | None:
         """The newest keyframe's marginal, computed when an estimate asks for it and cached
@@ -265,9 +297,12 @@ class Window:
         if self.isam is None:
             return None
         try:
-            cov = self.isam.marginalCovariance(X(n))
+            cov = self.isam.marginalCovariance(X(self.n_solved - 1))
         except SOLVER_ERRORS:
             return None
+        for rec in self._waiting(n + 1):  # odometry alone since: its prediction is the marginal
+            J = adjoint_inverse(rec.rel)
+            cov = J @ cov @ J.T + rec.cov
         if not np.all(np.isfinite(cov)):
             return None
         self._newest = (n, cov)
@@ -356,6 +391,7 @@ class Window:
             try:
                 self.solver_update(g, values, stamps)
                 self.hold.note_slots(self.isam)
+                self.n_solved = n
                 self.lo = lo_try
                 self._read()
                 self._good_ranges = self.n_ranges
