@@ -41,6 +41,7 @@ class Window:
         self._new = self._fresh()
         self._remove_next: list[int] = []
         self._newest: tuple[int, np.ndarray] | None = None  # (keyframe, marginal) for estimate()
+        self._solved: tuple[int, np.ndarray] | None = None  # (newest solved keyframe, its marginal)
         self.scale = ScaleFit(cfg, anchors, track)
         self.cv = NativeCalibration(anchors, ranges) if cfg.range.scale_sigma_native >= 1 else JointCalibration(anchors, ranges)
 
@@ -58,7 +59,7 @@ class Window:
     def solver_update(self, graph, values, stamps) -> None:
         """The one call into the incremental solver (a seam for failure-injection tests)."""
         remove, self._remove_next = self._remove_next, []
-        self._newest = None
+        self._newest = self._solved = None
         if remove:
             self.isam.update(graph, values, stamps, remove)
         else:
@@ -289,17 +290,23 @@ class Window:
         until the next update (~0.1 ms; estimate() is read at display rate live, after every
         event by the runner). Predicted forward from an older marginal it would ignore the
         ranges of every update between, and the pose ellipse would claim metres of error where
-        there are centimetres. The gate does not use it: the estimate's cadence must not
-        change the result."""
+        there are centimetres. A keyframe waiting for a range gets the newest solved one's
+        marginal predicted by the odometry between, which is exact: no range is between. The
+        gate does not use it: the estimate's cadence must not change the result."""
         n = len(self.track) - 1
         if self._newest is not None and self._newest[0] == n:
             return self._newest[1]
         if self.isam is None:
             return None
-        try:
-            cov = self.isam.marginalCovariance(X(self.n_solved - 1))
-        except SOLVER_ERRORS:
-            return None
+        s = self.n_solved - 1
+        if self._solved is not None and self._solved[0] == s:  # waiting keyframes share it
+            cov = self._solved[1]
+        else:
+            try:
+                cov = self.isam.marginalCovariance(X(s))
+            except SOLVER_ERRORS:
+                return None
+            self._solved = (s, cov)
         for rec in self._waiting(n + 1):  # odometry alone since: its prediction is the marginal
             J = adjoint_inverse(rec.rel)
             cov = J @ cov @ J.T + rec.cov
