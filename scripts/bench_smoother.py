@@ -7,8 +7,9 @@
                                IncrementalFixedLagSmoother (the gtsam-alone floor; also with
                                the newest pose read after each update), a port of
                                GTSAM's RangeISAMExample (range_isam_example.py), the ratios,
-                               per-update p99, the slowest process() call; and `rosam run
-                               plaza2` whole process against its estimator time
+                               per-update p99, the slowest process() call (medians of
+                               --repeat runs); and `rosam run plaza2` whole process against
+                               its estimator time (median of 5)
   bench_smoother.py plaza      Plaza1 (or --source): sliding window vs full iSAM2 (no
                                marginalisation) vs one batch LM: ATE and time, update p50/p99
   bench_smoother.py long       sim:long (10x Plaza1): p99 of the first vs last tenth of
@@ -275,15 +276,22 @@ def replay(ops, cfg, read_newest: bool = False):
     return cpu, wall
 
 
-def whole_run(spec: str, cache: str | None = None):
+def whole_run(spec: str, cache: str | None = None, pycache: str | None = None):
     """`rosam run SPEC` as a user runs it: (process wall s, estimator wall s incl. refine).
-    ``cache``: the XDG cache folder (a fresh one is a first run: Plaza's .mat read by scipy)."""
+    ``cache``: the XDG cache folder (a fresh one is a first run: Plaza's .mat read by scipy).
+    ``pycache``: a folder for Python's bytecode cache (PYTHONPYCACHEPREFIX), written by the
+    first run and read by the next, as Python does by default; None: this environment's own
+    setting (a machine with PYTHONDONTWRITEBYTECODE=1 and an editable install compiles
+    rosam's modules at every start)."""
     import json
     import os
     import subprocess
     import sys
     import tempfile
     env = dict(os.environ, **({"XDG_CACHE_HOME": cache} if cache else {}))
+    if pycache:
+        env["PYTHONPYCACHEPREFIX"] = pycache
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     with tempfile.TemporaryDirectory() as out:
         w0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "rosam", "run", spec, "-e", "rosam", "--no-progress", "--out", out],
@@ -294,11 +302,36 @@ def whole_run(spec: str, cache: str | None = None):
     return total, e["wall_s"] + (e.get("refine_s") or 0.0)
 
 
+def bench_whole(spec: str = "plaza2") -> None:
+    """`rosam run` whole process against its estimator's time, median of 5 runs, with
+    Python's default bytecode cache (what a user's second and later runs get) and with this
+    environment's own setting; and a first run, before Plaza's arrays are in the cache."""
+    import os
+    import tempfile
+
+    def median_of_5(pycache):
+        runs = [whole_run(spec, pycache=pycache) for _ in range(5)]
+        return (float(np.median([r[0] for r in runs])), float(np.median([r[1] for r in runs])),
+                float(np.median([r[0] / r[1] for r in runs])))
+
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as pycache:
+        first = whole_run(spec, cache)  # Plaza's cache written (the bytecode as this environment does)
+        whole_run(spec, pycache=pycache)  # the bytecode cache written
+        with_pyc, without = median_of_5(pycache), median_of_5(None)
+    print(f"`rosam run {spec}` (median of 5): whole process {with_pyc[0]:.2f} s wall, estimator {with_pyc[1]:.2f} s: "
+          f"ratio {with_pyc[2]:.2f} (target <= 1.3); with this environment's PYTHONDONTWRITEBYTECODE="
+          f"{os.environ.get('PYTHONDONTWRITEBYTECODE', '(unset)')} {without[0]:.2f} s vs "
+          f"{without[1]:.2f} s: ratio {without[2]:.2f}; a first run (Plaza's arrays not yet cached) "
+          f"{first[0]:.2f} s vs {first[1]:.2f} s: ratio {first[0] / first[1]:.2f}")
+
+
 def bench_hot(args):
     from range_isam_example import run_example
+    from rosam.core.trajectory import Trajectory
     from rosam.smoother.window import Window
-    parts = {"solver_update": 0.0, "marginals": 0.0}
-    originals = {name: getattr(Window, name) for name in parts}
+    names = ("solver_update", "marginals")
+    originals = {name: getattr(Window, name) for name in names}
+    parts = {}
 
     def timed(name):
         def call(*a):
@@ -309,45 +342,50 @@ def bench_hot(args):
                 parts[name] += time.thread_time() - c0
         return call
 
-    for name in parts:
-        setattr(Window, name, timed(name))
-    try:
-        src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
-    finally:
-        for name, f in originals.items():
-            setattr(Window, name, f)
-    m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
+    # Each figure is the median of --repeat runs, the three interleaved (the machine's load
+    # moves between them; the example's own time moves 2.2-3.1 s from one run to the next).
+    rows = []
     ops = floor_stream(args.source)
-    f_cpu, f_wall = replay(ops, Config().rosam)
-    fr_cpu, _ = replay(ops, Config().rosam, read_newest=True)
-    c0 = time.process_time()
-    ex_wall, rows = run_example(open_source(args.source, None))
-    ex_cpu = time.process_time() - c0
-    from rosam.core.trajectory import Trajectory
-    ex_ate = ate(Trajectory(rows[:, 0], rows[:, 1:]), src.meta.ground_truth)[0]
-    r_cpu, r_wall = float(cpu.sum()), float(wall.sum())
-    print(f"{args.source} without refine: wall and CPU time of this thread (CPU is the figure on a shared machine)")
-    print(f"  rosam process() total          wall {r_wall:6.2f} s  CPU {r_cpu:6.2f} s   (final ATE {m_online:.3f} m)")
-    print(f"    of which gtsam's update {parts['solver_update']:.2f} s, the periodic marginals {parts['marginals']:.2f} s, "
-          f"the rest (rosam's Python, factor building, the window read) {r_cpu - parts['solver_update'] - parts['marginals']:.2f} s")
-    print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {e_cpu:6.2f} s")
-    print(f"  gtsam-alone floor (replay)     wall {f_wall:6.2f} s  CPU {f_cpu:6.2f} s   ({sum(o[0] == 'update' for o in ops)} updates)")
-    print(f"    the same replay reading the newest pose after each update: CPU {fr_cpu:6.2f} s (ratio {r_cpu / fr_cpu:.2f})")
-    print(f"  GTSAM RangeISAMExample port    wall {ex_wall:6.2f} s  CPU {ex_cpu:6.2f} s   (ATE {ex_ate:.3f} m)")
-    print(f"  rosam / floor                  wall {r_wall / f_wall:6.2f}    CPU {r_cpu / f_cpu:6.2f}     (target <= 1.5)")
-    print(f"  rosam / example                wall {r_wall / ex_wall:6.2f}    CPU {r_cpu / ex_cpu:6.2f}     (target <= 0.5)")
-    print(f"  per-update p50 / p99           wall {pct(wall[upd], 50):.2f} / {pct(wall[upd], 99):.2f} ms, "
-          f"CPU {pct(cpu[upd], 50):.2f} / {pct(cpu[upd], 99):.2f} ms (target p99 <= 2 ms)")
-    print(f"  slowest process() call         wall {1e3 * wall.max():.1f} ms, CPU {1e3 * cpu.max():.1f} ms")
-    import tempfile
-    with tempfile.TemporaryDirectory() as cache:
-        first = whole_run("plaza2", cache)
-        runs = [whole_run("plaza2") for _ in range(5)]
-    total, est = float(np.median([r[0] for r in runs])), float(np.median([r[1] for r in runs]))
-    ratio = float(np.median([r[0] / r[1] for r in runs]))
-    print(f"`rosam run plaza2` (median of 5): whole process {total:.2f} s wall, estimator {est:.2f} s: "
-          f"ratio {ratio:.2f} (target <= 1.3); a first run (empty cache) {first[0]:.2f} s vs {first[1]:.2f} s: "
-          f"ratio {first[0] / first[1]:.2f}")
+    for _ in range(args.repeat):
+        parts.update({name: 0.0 for name in names})
+        for name in names:
+            setattr(Window, name, timed(name))
+        try:
+            src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
+        finally:
+            for name, f in originals.items():
+                setattr(Window, name, f)
+        f_cpu, f_wall = replay(ops, Config().rosam)
+        fr_cpu, _ = replay(ops, Config().rosam, read_newest=True)
+        c0 = time.process_time()
+        ex_wall, ex_rows = run_example(open_source(args.source, None))
+        ex_cpu = time.process_time() - c0
+        rows.append(dict(r_cpu=float(cpu.sum()), r_wall=float(wall.sum()), upd=parts["solver_update"],
+                         marg=parts["marginals"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu,
+                         ex_wall=ex_wall, ex_cpu=ex_cpu, p50=pct(cpu[upd], 50), p99=pct(cpu[upd], 99),
+                         w99=pct(wall[upd], 99), slowest=1e3 * cpu.max(),
+                         to_floor=float(cpu.sum()) / f_cpu, to_example=float(cpu.sum()) / ex_cpu))
+    med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
+    ex_ate = ate(Trajectory(ex_rows[:, 0], ex_rows[:, 1:]), src.meta.ground_truth)[0]
+    print(f"{args.source} without refine, medians of {args.repeat} runs: CPU time of this thread "
+          "(the figure on a shared machine)")
+    print(f"  rosam process() total          CPU {med['r_cpu']:6.2f} s  (wall {med['r_wall']:.2f} s; final ATE {m_online:.3f} m; "
+          f"{sum(o[0] == 'update' for o in ops)} updates)")
+    print(f"    of which gtsam's update {med['upd']:.2f} s, the periodic marginals {med['marg']:.2f} s, "
+          f"the rest (rosam's Python, factor building, the window read) {med['r_cpu'] - med['upd'] - med['marg']:.2f} s")
+    print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {med['e_cpu']:6.2f} s")
+    print(f"  gtsam-alone floor (replay)     CPU {med['f_cpu']:6.2f} s  (wall {med['f_wall']:.2f} s)")
+    print(f"    the same replay reading the newest pose after each update: CPU {med['fr_cpu']:6.2f} s")
+    print(f"  GTSAM RangeISAMExample port    CPU {med['ex_cpu']:6.2f} s  (wall {med['ex_wall']:.2f} s; ATE {ex_ate:.3f} m)")
+    print(f"  rosam / floor                  CPU {med['to_floor']:6.2f}     (target <= 1.5; runs "
+          + ", ".join(f"{r['to_floor']:.2f}" for r in rows) + ")")
+    print(f"  rosam / example                CPU {med['to_example']:6.2f}     (target <= 0.5; runs "
+          + ", ".join(f"{r['to_example']:.2f}" for r in rows) + ")")
+    print(f"  per-update p50 / p99           CPU {med['p50']:.2f} / {med['p99']:.2f} ms (wall p99 {med['w99']:.2f} ms; "
+          "target p99 <= 2 ms)")
+    print(f"  slowest process() call         CPU {med['slowest']:.1f} ms")
+    bench_whole("plaza2")
 
 
 def main():
@@ -355,6 +393,7 @@ def main():
     ap.add_argument("what", nargs="?", default="hot", choices=["hot", "plaza", "long", "nlos", "factor"])
     ap.add_argument("--source", default="plaza1")
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of `hot` whose medians are reported")
     ap.add_argument("--long-source", default="sim:long", help="source of the `long` benchmark")
     args = ap.parse_args()
     {"hot": bench_hot, "plaza": bench_plaza, "long": bench_long, "nlos": bench_nlos, "factor": bench_factor}[args.what](args)

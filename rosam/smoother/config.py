@@ -29,7 +29,8 @@ class WindowConfig:
                                        "odometry waits up to this long (at most half the lag) for "
                                        "a range before the solver takes it: its pose is the "
                                        "odometry's either way, and an update that adds nothing "
-                                       "else costs as much as one that does (0: every keyframe)")
+                                       "else costs as much as one that does (0: every keyframe; "
+                                       "full_isam2 solves every keyframe)")
     relinearize_threshold: float = knob(0.05, **_POS, why="iSAM2 relinearises a variable that "
                                         "moved more than this")
     relinearize_skip: int = knob(1, lo=1, hi=100, why="relinearisation checked every N updates; "

@@ -35,7 +35,9 @@ class Window:
         self.betweens: deque[BetweenRecord] = deque()
         self.range_recs: deque[RangeRecord] = deque()
         self.n_solved = 0  # keyframes the solver holds (the newer ones wait for information)
-        self._wait_s = min(cfg.window.odometry_only_wait_s, 0.5 * self.lag)
+        # Full iSAM2's update costs what its growing tree costs, not a call's overhead: there
+        # waiting saves nothing and makes the update after it the slower (Plaza1 p99 twice).
+        self._wait_s = 0.0 if cfg.window.full_isam2 else min(cfg.window.odometry_only_wait_s, 0.5 * self.lag)
         self.n_ranges = 0  # range factors added so far
         self._good_ranges = 0  # n_ranges at the last successful update
         self._new = self._fresh()
