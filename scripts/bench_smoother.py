@@ -5,7 +5,8 @@
                                process() time (gtsam's update, the marginals, the rest), the
                                same factor stream replayed on a bare
                                IncrementalFixedLagSmoother (the gtsam-alone floor; also with
-                               the newest pose read after each update), a port of
+                               the newest pose read after each update), a minimal Python
+                               driver on the same events (what Python itself costs), a port of
                                GTSAM's RangeISAMExample (range_isam_example.py), the ratios,
                                per-update p99, the slowest process() call (medians of
                                --repeat runs); and `rosam run plaza2` whole process against
@@ -276,6 +277,74 @@ def replay(ops, cfg, read_newest: bool = False):
     return cpu, wall
 
 
+def minimal_driver(events, start, anchors: dict, calib, cfg):
+    """The least a Python estimator pays on this stream: odometry composed in floats,
+    keyframes as rosam makes them, native factors with shared noise models on ranges
+    corrected by a known calibration, anchors known (rosam's final ones, so the frame is
+    its own), one update per keyframe with a range (as rosam's window), the newest pose read
+    after each; no validation, anchor initialisation, gating, calibration or marginals.
+    Returns (CPU s of the whole loop, CPU s of its update and read calls, updates)."""
+    import gtsam
+    NM = gtsam.noiseModel
+    w = cfg.window
+    p = gtsam.ISAM2Params()
+    p.setRelinearizeThreshold(w.relinearize_threshold)
+    p.relinearizeSkip = w.relinearize_skip
+    p.findUnusedFactorSlots = True
+    isam = gtsam.IncrementalFixedLagSmoother(w.lag_s, p)
+    odo = NM.Diagonal.Sigmas(np.array([0.05, 0.05, 0.02]))
+    rng = NM.Robust.Create(NM.mEstimator.Huber.Create(cfg.range.robust_k), NM.Isotropic.Sigma(1, cfg.range.sigma))
+    X = lambda i: (ord("x") << 56) | i  # noqa: E731 - rosam's keys
+    key = {a: (ord("l") << 56) | j for j, a in enumerate(anchors)}
+    s, b = calib
+    t0 = events[0].t
+    g, v, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {X(0): t0}
+    g.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*start), NM.Diagonal.Sigmas(np.array([0.1, 0.1, 0.05]))))
+    v.insert(X(0), gtsam.Pose2(*start))
+    for a, k in key.items():
+        g.add(gtsam.PriorFactorPoint2(k, np.asarray(anchors[a], float), NM.Isotropic.Sigma(2, 0.3)))
+        v.insert(k, np.asarray(anchors[a], float))
+    cos, sin, hypot = math.cos, math.sin, math.hypot
+    i, x, y, th, dist, t_kf, t_solved = 0, 0.0, 0.0, 0.0, 0.0, t0, t0
+    guess = tuple(start)
+    pending = []
+    solver = 0.0
+    updates = 0
+    c_start = time.thread_time()
+    for ev in events:
+        if type(ev) is OdometryEvent:
+            c, sn = cos(th), sin(th)
+            x, y, th = x + c * ev.dx - sn * ev.dy, y + sn * ev.dx + c * ev.dy, th + ev.dtheta
+            dist += hypot(ev.dx, ev.dy)
+            if ev.t - t_kf < w.keyframe_s and dist < w.keyframe_m:
+                continue
+            i += 1
+            g.add(gtsam.BetweenFactorPose2(X(i - 1), X(i), gtsam.Pose2(x, y, th), odo))
+            for k, r in pending:
+                g.add(gtsam.RangeFactor2D(X(i - 1), k, r, rng))
+            gc, gs = cos(guess[2]), sin(guess[2])
+            guess = (guess[0] + gc * x - gs * y, guess[1] + gs * x + gc * y, guess[2] + th)
+            v.insert(X(i), gtsam.Pose2(*guess))
+            stamps[X(i)] = ev.t
+            x = y = th = dist = 0.0
+            t_kf = ev.t
+            if pending or ev.t - t_solved >= w.odometry_only_wait_s:
+                for k in key.values():
+                    stamps[k] = ev.t
+                c0 = time.thread_time()
+                isam.update(g, v, stamps)
+                q = isam.calculateEstimatePose2(X(i))
+                solver += time.thread_time() - c0
+                guess = (q.x(), q.y(), q.theta())
+                updates += 1
+                t_solved = ev.t
+                g, v, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+            pending = []
+        elif ev.anchor in key:
+            pending.append((key[ev.anchor], (ev.range - b) / s))
+    return time.thread_time() - c_start, solver, updates
+
+
 def whole_run(spec: str, cache: str | None = None, pycache: str | None = None):
     """`rosam run SPEC` as a user runs it: (process wall s, estimator wall s incl. refine).
     ``cache``: the XDG cache folder (a fresh one is a first run: Plaza's .mat read by scipy).
@@ -346,6 +415,7 @@ def bench_hot(args):
     # moves between them; the example's own time moves 2.2-3.1 s from one run to the next).
     rows = []
     ops = floor_stream(args.source)
+    events = list(open_source(args.source, Config()))
     for _ in range(args.repeat):
         parts.update({name: 0.0 for name in names})
         for name in names:
@@ -360,11 +430,15 @@ def bench_hot(args):
         c0 = time.process_time()
         ex_wall, ex_rows = run_example(open_source(args.source, None))
         ex_cpu = time.process_time() - c0
+        cal = next(iter(sm.anchors.calib.values()), (1.0, 0.0))
+        md_cpu, md_solver, md_updates = minimal_driver(events, sm.track.start, dict(sm.anchors.xy),
+                                                       (float(cal[0]), float(cal[1])), Config().rosam)
         rows.append(dict(r_cpu=float(cpu.sum()), r_wall=float(wall.sum()), upd=parts["solver_update"],
                          marg=parts["marginals"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu,
                          ex_wall=ex_wall, ex_cpu=ex_cpu, p50=pct(cpu[upd], 50), p99=pct(cpu[upd], 99),
                          w99=pct(wall[upd], 99), slowest=1e3 * cpu.max(),
-                         to_floor=float(cpu.sum()) / f_cpu, to_example=float(cpu.sum()) / ex_cpu))
+                         to_floor=float(cpu.sum()) / f_cpu, to_example=float(cpu.sum()) / ex_cpu,
+                         md_cpu=md_cpu, md_solver=md_solver, md_updates=md_updates, md_ratio=md_cpu / md_solver))
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
     ex_ate = ate(Trajectory(ex_rows[:, 0], ex_rows[:, 1:]), src.meta.ground_truth)[0]
@@ -377,6 +451,9 @@ def bench_hot(args):
     print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {med['e_cpu']:6.2f} s")
     print(f"  gtsam-alone floor (replay)     CPU {med['f_cpu']:6.2f} s  (wall {med['f_wall']:.2f} s)")
     print(f"    the same replay reading the newest pose after each update: CPU {med['fr_cpu']:6.2f} s")
+    print(f"  a minimal Python driver (minimal_driver: native factors, known anchors and calibration) CPU "
+          f"{med['md_cpu']:.2f} s, of which its update and read {med['md_solver']:.2f} s ({med['md_updates']:.0f} "
+          f"updates): ratio {med['md_ratio']:.2f}")
     print(f"  GTSAM RangeISAMExample port    CPU {med['ex_cpu']:6.2f} s  (wall {med['ex_wall']:.2f} s; ATE {ex_ate:.3f} m)")
     print(f"  rosam / floor                  CPU {med['to_floor']:6.2f}     (target <= 1.5; runs "
           + ", ".join(f"{r['to_floor']:.2f}" for r in rows) + ")")
