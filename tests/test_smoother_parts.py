@@ -150,3 +150,28 @@ def test_keyframes_with_only_odometry_wait_for_a_range():
         assert np.abs(p - p0).max() < 0.02
         assert np.abs(c - c0).max() < 0.05 * np.abs(c0).max()
     assert abs(position_rmse(lazy.final_trajectory(), truth) - position_rmse(eager.final_trajectory(), truth)) < 0.005
+
+
+def test_keyframes_waiting_through_a_pause_longer_than_the_lag_leave_cleanly():
+    """Ranges stop, then the whole stream pauses for longer than the lag: the keyframes that
+    waited are marginalised in the update that takes them, and the window starts after
+    them (it used to point at one of them, and the next update failed into a recovery)."""
+    import dataclasses
+
+    from rosam.smoother.smoother import Smoother
+
+    events, truth = circle_events(duration=70.0)
+    paused, shift = [], 15.0
+    for e in events:
+        if isinstance(e, RangeEvent) and 27.0 <= e.t < 30.0:
+            continue
+        paused.append(dataclasses.replace(e, t=round(e.t + shift, 6)) if e.t >= 30.0 else e)
+    truth = truth.copy()
+    truth[truth[:, 0] >= 30.0, 0] += shift
+    rmse = {}
+    for wait in (5.0, 0.0):
+        sm = Smoother(FINE(window={"odometry_only_wait_s": wait}), EstimatorContext(start_pose=tuple(truth[0, 1:])))
+        feed(sm, paused)
+        assert sm.stats.solver_recoveries == 0, sm.stats.extra.get("error_messages")
+        rmse[wait] = position_rmse(sm.final_trajectory(), truth)
+    assert rmse[5.0] < rmse[0.0] + 0.005

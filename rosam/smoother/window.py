@@ -221,12 +221,17 @@ class Window:
         """Keyframes the next update will marginalise (stamped before t_cut, as the fixed-lag
         smoother's findKeysBefore decides) keep their estimate from before it, what a full read
         after every update would have left them with. ``solved``: keyframes the solver holds
-        before it. Returns the oldest keyframe left."""
+        before it. Returns the oldest keyframe left.
+        Keyframes still waiting for a range can leave too, in the update that takes them (a
+        pause in the stream longer than the lag): they keep their odometry pose, and the
+        window starts after them."""
         kf_t, P, est = self.track.kf_t, self.track.kf_pose, self.isam.calculateEstimatePose2
-        i, last = self.lo, min(solved, len(self.track) - 1)
+        i, last, newest = self.lo, min(solved, len(self.track) - 1), len(self.track) - 1
         while i < last and kf_t[i] < t_cut:
             p = est(X(i))
             P[i] = (p.x(), p.y(), p.theta())
+            i += 1
+        while i < newest and kf_t[i] < t_cut:
             i += 1
         return i
 
@@ -293,7 +298,8 @@ class Window:
         event by the runner). Predicted forward from an older marginal it would ignore the
         ranges of every update between, and the pose ellipse would claim metres of error where
         there are centimetres. A keyframe waiting for a range gets the newest solved one's
-        marginal predicted by the odometry between, which is exact: no range is between. The
+        marginal predicted by the odometry between (no range is between: it differs from the
+        solver's own only by the linearisation points, 1-2 % on a test circle). The
         gate does not use it: the estimate's cadence must not change the result."""
         n = len(self.track) - 1
         if self._newest is not None and self._newest[0] == n:
