@@ -175,3 +175,18 @@ def test_keyframes_waiting_through_a_pause_longer_than_the_lag_leave_cleanly():
         assert sm.stats.solver_recoveries == 0, sm.stats.extra.get("error_messages")
         rmse[wait] = position_rmse(sm.final_trajectory(), truth)
     assert rmse[5.0] < rmse[0.0] + 0.005
+
+
+def test_carried_covariance_is_the_adjoint_sandwich():
+    """motion.carried, written out in floats for the hot path, is Ad(B^-1) S Ad(B^-1)^T."""
+    from rosam.smoother.motion import adjoint_inverse, carried
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        A = rng.normal(size=(3, 3))
+        S = A @ A.T
+        step = tuple(rng.normal(size=3) * (2.0, 2.0, 1.5))
+        J = adjoint_inverse(step)
+        want = J @ S @ J.T
+        got = carried((S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]), step)
+        np.testing.assert_allclose(got, want[np.triu_indices(3)], rtol=1e-12, atol=1e-12)

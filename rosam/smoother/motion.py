@@ -55,13 +55,16 @@ class Increment:
 
     @property
     def cov(self) -> np.ndarray:
-        a, b, c, d, e, f = self._c
-        return np.array([[a, b, c], [b, d, e], [c, e, f]])
+        return full(self._c)
 
     @cov.setter
     def cov(self, m) -> None:
-        m = np.asarray(m, dtype=float)
-        self._c = (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]), float(m[1, 1]), float(m[1, 2]), float(m[2, 2]))
+        self._c = upper(m)
+
+    @property
+    def c6(self) -> tuple:
+        """The covariance's upper triangle (c00 c01 c02 c11 c12 c22) as floats."""
+        return self._c
 
     def var_xy(self) -> float:
         """Half the position variance's trace: the isotropic share a range adds to its sigma."""
@@ -72,18 +75,13 @@ class Increment:
         diagonal one): se2.compose and Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B (right
         perturbations) written out."""
         x, y, th = step
-        c, s = math.cos(th), math.sin(th)
-        u, v = s * x - c * y, c * x + s * y  # J = [[c, s, u], [-s, c, v], [0, 0, 1]]
-        S00, S01, S02, S11, S12, S22 = self._c
-        m00, m01, m02 = c * S00 + s * S01 + u * S02, c * S01 + s * S11 + u * S12, c * S02 + s * S12 + u * S22
-        m10, m11, m12 = -s * S00 + c * S01 + v * S02, -s * S01 + c * S11 + v * S12, -s * S02 + c * S12 + v * S22
-        n00, n01, n11 = m00 * c + m01 * s + m02 * u, -m00 * s + m01 * c + m02 * v, -m10 * s + m11 * c + m12 * v
+        n00, n01, n02, n11, n12, n22 = carried(self._c, step)
         if type(step_cov) is tuple:
             q00, q11, q22 = step_cov
-            self._c = (n00 + q00, n01, m02, n11 + q11, m12, S22 + q22)
+            self._c = (n00 + q00, n01, n02, n11 + q11, n12, n22 + q22)
         else:
             q = step_cov
-            self._c = (n00 + q[0][0], n01 + q[0][1], m02 + q[0][2], n11 + q[1][1], m12 + q[1][2], S22 + q[2][2])
+            self._c = (n00 + q[0][0], n01 + q[0][1], n02 + q[0][2], n11 + q[1][1], n12 + q[1][2], n22 + q[2][2])
         px, py, pth = self.xyt
         ca, sa = math.cos(pth), math.sin(pth)
         self.xyt = (px + ca * x - sa * y, py + sa * x + ca * y, (pth + th + math.pi) % (2.0 * math.pi) - math.pi)
@@ -93,6 +91,32 @@ class Increment:
         c = Increment()
         c.xyt, c._c, c.distance = self.xyt, self._c, self.distance
         return c
+
+
+def upper(m) -> tuple:
+    """A symmetric 3x3's upper triangle (c00 c01 c02 c11 c12 c22) as floats."""
+    (a, b, c), (_, d, e), (_, _, f) = np.asarray(m, dtype=float).tolist()
+    return a, b, c, d, e, f
+
+
+def full(c6) -> np.ndarray:
+    """The symmetric 3x3 of an upper triangle (c00 c01 c02 c11 c12 c22)."""
+    a, b, c, d, e, f = c6
+    return np.array([[a, b, c], [b, d, e], [c, e, f]])
+
+
+def carried(S, step) -> tuple:
+    """Ad(B^-1) Sigma Ad(B^-1)^T for B = step (x, y, theta), Sigma as its upper triangle
+    (c00 c01 c02 c11 c12 c22), written out in floats: the covariance of a pose carried
+    forward by a relative motion (right perturbations)."""
+    x, y, th = step
+    c, s = math.cos(th), math.sin(th)
+    u, v = s * x - c * y, c * x + s * y  # J = [[c, s, u], [-s, c, v], [0, 0, 1]]
+    S00, S01, S02, S11, S12, S22 = S
+    m00, m01, m02 = c * S00 + s * S01 + u * S02, c * S01 + s * S11 + u * S12, c * S02 + s * S12 + u * S22
+    m10, m11, m12 = -s * S00 + c * S01 + v * S02, -s * S01 + c * S11 + v * S12, -s * S02 + c * S12 + v * S22
+    n00, n01, n11 = m00 * c + m01 * s + m02 * u, -m00 * s + m01 * c + m02 * v, -m10 * s + m11 * c + m12 * v
+    return n00, n01, m02, n11, m12, S22
 
 
 def interpolate_step(step, fraction: float) -> np.ndarray:

@@ -183,12 +183,16 @@ class Smoother:
         odometry nothing observes the heading: it is reported as unknown, not as the random
         walk's small variance."""
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        out = G @ cov @ G.T
+        (xx, xy, xt), (_, yy, yt), (_, _, tt) = cov.tolist()
+        # G cov G^T for G = [[c, -s, 0], [s, c, 0], [0, 0, 1]], written out
+        wxx = c * (c * xx - s * xy) - s * (c * xy - s * yy)
+        wxy = s * (c * xx - s * xy) + c * (c * xy - s * yy)
+        wyy = s * (s * xx + c * xy) + c * (s * xy + c * yy)
+        wxt, wyt = c * xt - s * yt, s * xt + c * yt
         if self.track.range_only:
-            out[2, :2] = out[:2, 2] = 0.0
-            out[2, 2] = math.pi ** 2
-        return out
+            wxt = wyt = 0.0
+            tt = math.pi ** 2
+        return np.array([[wxx, wxy, wxt], [wxy, wyy, wyt], [wxt, wyt, tt]])
 
     def finish(self) -> None:
         try:

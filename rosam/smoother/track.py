@@ -21,7 +21,7 @@ from rosam.core.trajectory import Trajectory
 
 from .config import OdometryConfig, WindowConfig
 from .graph import BetweenRecord, RangeRecord
-from .motion import Increment, MotionNoise, adjoint_inverse, between_many, compose, compose_many, interpolate_step
+from .motion import Increment, MotionNoise, between_many, carried, compose, compose_many, full, interpolate_step, upper
 from .rows import Rows
 
 # Without odometry a keyframe closes at the first range range_only_keyframe_s after the last,
@@ -211,8 +211,7 @@ class Track:
         self.kf_pose.append(compose(self.kf_pose[-1], self.inc.xyt))
         self._step.append(rel)
         base = self.kf_cov if self.kf_cov is not None else self.start_cov
-        J = adjoint_inverse(rel)
-        self.kf_cov = J @ base @ J.T + cov
+        self.kf_cov = full(carried(upper(base), self.inc.xyt)) + cov
         self.distance += self.inc.distance
         self.inc = Increment()
         return BetweenRecord(i - 1, i, rel, cov)
@@ -235,14 +234,14 @@ class Track:
         ``kf_cov``: the latest keyframe's covariance when known better than the prediction."""
         if not self.kf_pose:
             return None
-        pose = compose(self.kf_pose[-1], self.inc.pose)
+        pose = compose(self.kf_pose[-1], self.inc.xyt)
         if self.range_only and self.t_range is not None:  # carried forward at the track's velocity
             pose[:2] += self.velocity() * max(0.0, self.t_range - self.kf_t[-1])
         if not (math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2])):
             return None
-        J = adjoint_inverse(self.inc.pose)
         base = kf_cov if kf_cov is not None else self.kf_cov if self.kf_cov is not None else self.start_cov
-        return pose, J @ base @ J.T + self.inc.cov
+        n, q = carried(upper(base), self.inc.xyt), self.inc.c6
+        return pose, full((n[0] + q[0], n[1] + q[1], n[2] + q[2], n[3] + q[3], n[4] + q[4], n[5] + q[5]))
 
     def final_trajectory(self) -> Trajectory:
         if not self.kf_pose:

@@ -18,7 +18,7 @@ import numpy as np
 from . import factors as F
 from .calibration_variable import UNIT, JointCalibration, NativeCalibration
 from .graph import B, BetweenRecord, L, RangeRecord, X, adopt, between, current_values
-from .motion import adjoint_inverse, compose
+from .motion import carried, compose, full, upper
 from .scale import ScaleFit
 
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
@@ -316,8 +316,7 @@ class Window:
                 return None
             self._solved = (s, cov)
         for rec in self._waiting(n + 1):  # odometry alone since: its prediction is the marginal
-            J = adjoint_inverse(rec.rel)
-            cov = J @ cov @ J.T + rec.cov
+            cov = full(carried(upper(cov), rec.rel)) + rec.cov
         if not np.all(np.isfinite(cov)):
             return None
         self._newest = (n, cov)
