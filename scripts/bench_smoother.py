@@ -39,6 +39,7 @@ from rosam.core.source import EstimatorContext
 from rosam.metrics import ate, run_metrics
 from rosam.runner import run_estimators
 from rosam.smoother.smoother import Smoother
+from rosam.smoother.window import fixed_lag_smoother
 from rosam.sources import open_source
 
 
@@ -259,11 +260,7 @@ def replay(ops, cfg, read_newest: bool = False):
     isam = None
     for op in ops:
         if op[0] == "make":
-            p = gtsam.ISAM2Params()
-            p.setRelinearizeThreshold(cfg.window.relinearize_threshold)
-            p.relinearizeSkip = cfg.window.relinearize_skip
-            p.findUnusedFactorSlots = True
-            isam = gtsam.IncrementalFixedLagSmoother(op[1], p)
+            isam = fixed_lag_smoother(cfg.window, op[1])
             continue
         _, graph, values, stamps, remove = op
         w0, c0 = time.perf_counter(), time.thread_time()
@@ -285,17 +282,13 @@ def minimal_driver(events, start, anchors: dict, calib, cfg):
     after each; no validation, anchor initialisation, gating, calibration or marginals.
     Returns (CPU s of the whole loop, CPU s of its update and read calls, updates)."""
     import gtsam
+    from rosam.smoother.graph import L, X
     NM = gtsam.noiseModel
     w = cfg.window
-    p = gtsam.ISAM2Params()
-    p.setRelinearizeThreshold(w.relinearize_threshold)
-    p.relinearizeSkip = w.relinearize_skip
-    p.findUnusedFactorSlots = True
-    isam = gtsam.IncrementalFixedLagSmoother(w.lag_s, p)
+    isam = fixed_lag_smoother(w, w.lag_s)
     odo = NM.Diagonal.Sigmas(np.array([0.05, 0.05, 0.02]))
     rng = NM.Robust.Create(NM.mEstimator.Huber.Create(cfg.range.robust_k), NM.Isotropic.Sigma(1, cfg.range.sigma))
-    X = lambda i: (ord("x") << 56) | i  # noqa: E731 - rosam's keys
-    key = {a: (ord("l") << 56) | j for j, a in enumerate(anchors)}
+    key = {a: L(j) for j, a in enumerate(anchors)}
     s, b = calib
     t0 = events[0].t
     g, v, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {X(0): t0}

@@ -24,6 +24,15 @@ from .scale import ScaleFit
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
 # C++ exceptions arrive as RuntimeError; a key without value as ValueError / IndexError.
 SOLVER_ERRORS = (RuntimeError, ValueError, IndexError, OverflowError, ArithmeticError)
+def fixed_lag_smoother(wcfg, lag: float) -> gtsam.IncrementalFixedLagSmoother:
+    """The window's solver, with the [rosam.window] relinearisation settings."""
+    p = gtsam.ISAM2Params()
+    p.setRelinearizeThreshold(wcfg.relinearize_threshold)
+    p.relinearizeSkip = wcfg.relinearize_skip
+    p.findUnusedFactorSlots = True  # keeps factor indices bounded as the window slides
+    return gtsam.IncrementalFixedLagSmoother(lag, p)
+
+
 class Window:
     def __init__(self, cfg, track, anchors, ranges, hold, errors, stats):
         self.cfg, self.wcfg = cfg, cfg.window
@@ -52,11 +61,7 @@ class Window:
         return {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values(), "stamps": {}, "betweens": 0}
 
     def _make(self):
-        p = gtsam.ISAM2Params()
-        p.setRelinearizeThreshold(self.wcfg.relinearize_threshold)
-        p.relinearizeSkip = self.wcfg.relinearize_skip
-        p.findUnusedFactorSlots = True  # keeps factor indices bounded as the window slides
-        return gtsam.IncrementalFixedLagSmoother(self.lag, p)
+        return fixed_lag_smoother(self.wcfg, self.lag)
 
     def solver_update(self, graph, values, stamps) -> None:
         """The one call into the incremental solver (a seam for failure-injection tests)."""
@@ -289,8 +294,8 @@ class Window:
 
     def _waiting(self, n: int) -> list[BetweenRecord]:
         """The odometry records of keyframes n_solved..n-1 (not yet in the solver)."""
-        k = n - self.n_solved
-        return list(self.betweens)[len(self.betweens) - k:] if k > 0 else []
+        wb = self.betweens  # the newest records, read from the deque's end (no copy of the window)
+        return [wb[i] for i in range(self.n_solved - n, 0)]
 
     def newest_marginal(self) -> np.ndarray | None:
         """The newest keyframe's marginal, computed when an estimate asks for it and cached
