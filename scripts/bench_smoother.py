@@ -223,9 +223,11 @@ def timed_process(spec: str, overrides: dict | None = None, estimates: bool = Fa
     return src, sm, wall, cpu, upd, est_cpu
 
 
-def floor_stream(spec: str):
-    """The factor stream rosam's window hands gtsam (native range factors from the start):
-    a list of ("make", params, lag) and ("update", graph, values, stamps, remove) operations."""
+def floor_stream(spec: str, native: bool = True):
+    """The factor stream rosam's window hands gtsam, with native range factors from the start
+    (the floor) or, ``native`` False, as rosam's defaults make it (the joint calibration's
+    Python range factor until the scale settles): a list of ("make", lag) and ("update",
+    graph, values, stamps, remove) operations."""
     from rosam.smoother.window import Window
     ops = []
     make, update = Window._make, Window.solver_update
@@ -240,7 +242,7 @@ def floor_stream(spec: str):
 
     Window._make, Window.solver_update = rec_make, rec_update
     try:
-        timed_process(spec, {"range": {"scale_sigma_native": 1.0}})
+        timed_process(spec, {"range": {"scale_sigma_native": 1.0}} if native else None)
     finally:
         Window._make, Window.solver_update = make, update
     return ops
@@ -387,39 +389,72 @@ def bench_whole(spec: str = "plaza2") -> None:
           f"{first[0]:.2f} s vs {first[1]:.2f} s: ratio {first[0] / first[1]:.2f}")
 
 
+class PartTimer:
+    """CPU time of this thread in named methods, each exclusive of the others it calls (the
+    start-up's own solver update is counted as the solver's, not the start-up's)."""
+
+    def __init__(self, parts: dict):
+        self.parts = parts  # label -> (class, method name)
+        self.spent = {label: 0.0 for label in parts}
+        self._stack: list[list] = []
+        self._originals = {label: getattr(cls, name) for label, (cls, name) in parts.items()}
+
+    def _wrap(self, label):
+        original, spent, stack = self._originals[label], self.spent, self._stack
+
+        def call(*a, **k):
+            frame = [time.thread_time(), 0.0]  # start, time spent in timed callees
+            stack.append(frame)
+            try:
+                return original(*a, **k)
+            finally:
+                stack.pop()
+                total = time.thread_time() - frame[0]
+                spent[label] += total - frame[1]
+                if stack:
+                    stack[-1][1] += total
+        return call
+
+    def __enter__(self):
+        self.spent.update({label: 0.0 for label in self.parts})
+        for label, (cls, name) in self.parts.items():
+            setattr(cls, name, self._wrap(label))
+        return self
+
+    def __exit__(self, *exc):
+        for label, (cls, name) in self.parts.items():
+            setattr(cls, name, self._originals[label])
+
+
+FEW = ("marginals", "startup", "anchor_fits", "scale_refits", "rebuilds")
+
+
 def bench_hot(args):
     from range_isam_example import run_example
     from rosam.core.trajectory import Trajectory
+    from rosam.smoother.anchor_init import AnchorInitializer
+    from rosam.smoother.scale import ScaleFit
+    from rosam.smoother.startup import Startup
     from rosam.smoother.window import Window
-    names = ("solver_update", "marginals")
-    originals = {name: getattr(Window, name) for name in names}
-    parts = {}
-
-    def timed(name):
-        def call(*a):
-            c0 = time.thread_time()
-            try:
-                return originals[name](*a)
-            finally:
-                parts[name] += time.thread_time() - c0
-        return call
+    # rosam's parts the minimal driver has nothing of, which run a few hundred times in all
+    # (the rest of rosam's Python runs per event, keyframe or update).
+    timer = PartTimer({"solver_update": (Window, "solver_update"), "marginals": (Window, "marginals"),
+                       "startup": (Startup, "batch"), "anchor_fits": (AnchorInitializer, "_solve"),
+                       "scale_refits": (ScaleFit, "refit"), "rebuilds": (Window, "recover")})
+    parts = timer.spent
 
     # Each figure is the median of --repeat runs, the three interleaved (the machine's load
     # moves between them; the example's own time moves 2.2-3.1 s from one run to the next).
     rows = []
     ops = floor_stream(args.source)
+    own_ops = floor_stream(args.source, native=False)
     events = list(open_source(args.source, Config()))
     for _ in range(args.repeat):
-        parts.update({name: 0.0 for name in names})
-        for name in names:
-            setattr(Window, name, timed(name))
-        try:
+        with timer:
             src, sm, wall, cpu, upd, e_cpu = timed_process(args.source, estimates=True)
-        finally:
-            for name, f in originals.items():
-                setattr(Window, name, f)
         f_cpu, f_wall = replay(ops, Config().rosam)
         fr_cpu, _ = replay(ops, Config().rosam, read_newest=True)
+        own_cpu, _ = replay(own_ops, Config().rosam)
         c0 = time.process_time()
         ex_wall, ex_rows = run_example(open_source(args.source, None))
         ex_cpu = time.process_time() - c0
@@ -427,11 +462,12 @@ def bench_hot(args):
         md_cpu, md_solver, md_updates = minimal_driver(events, sm.track.start, dict(sm.anchors.xy),
                                                        (float(cal[0]), float(cal[1])), Config().rosam)
         rows.append(dict(r_cpu=float(cpu.sum()), r_wall=float(wall.sum()), upd=parts["solver_update"],
-                         marg=parts["marginals"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu,
+                         marg=parts["marginals"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu, own_cpu=own_cpu,
                          ex_wall=ex_wall, ex_cpu=ex_cpu, p50=pct(cpu[upd], 50), p99=pct(cpu[upd], 99),
                          w99=pct(wall[upd], 99), slowest=1e3 * cpu.max(),
                          to_floor=float(cpu.sum()) / f_cpu, to_example=float(cpu.sum()) / ex_cpu,
-                         md_cpu=md_cpu, md_solver=md_solver, md_updates=md_updates, md_ratio=md_cpu / md_solver))
+                         md_cpu=md_cpu, md_solver=md_solver, md_updates=md_updates, md_ratio=md_cpu / md_solver,
+                         **{k: parts[k] for k in FEW}, few=sum(parts[k] for k in FEW)))
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     m_online = ate(sm.final_trajectory(), src.meta.ground_truth)[0]
     ex_ate = ate(Trajectory(ex_rows[:, 0], ex_rows[:, 1:]), src.meta.ground_truth)[0]
@@ -444,9 +480,17 @@ def bench_hot(args):
     print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {med['e_cpu']:6.2f} s")
     print(f"  gtsam-alone floor (replay)     CPU {med['f_cpu']:6.2f} s  (wall {med['f_wall']:.2f} s)")
     print(f"    the same replay reading the newest pose after each update: CPU {med['fr_cpu']:6.2f} s")
+    print(f"    rosam's own stream replayed so (the joint calibration's Python range factor until the scale "
+          f"settles, {sm.stats.extra.get('native_ranges_after_s', float('nan')):.0f} s into the run): CPU {med['own_cpu']:6.2f} s")
     print(f"  a minimal Python driver (minimal_driver: native factors, known anchors and calibration) CPU "
           f"{med['md_cpu']:.2f} s, of which its update and read {med['md_solver']:.2f} s ({med['md_updates']:.0f} "
           f"updates): ratio {med['md_ratio']:.2f}")
+    per_event = med["r_cpu"] - med["upd"] - med["few"]
+    print(f"  rosam's parts that run a few hundred times in all, which the driver has none of: "
+          + ", ".join(f"{k.replace('_', ' ')} {med[k]:.3f} s" for k in FEW) + f": {med['few']:.2f} s; "
+          f"the rest of rosam's Python (per event, keyframe and update) {per_event:.2f} s")
+    print(f"    the driver plus those parts: CPU {med['md_cpu'] + med['few']:.2f} s = "
+          f"{(med['md_cpu'] + med['few']) / med['f_cpu']:.2f} x the floor (1.5 x the floor: {1.5 * med['f_cpu']:.2f} s)")
     print(f"  GTSAM RangeISAMExample port    CPU {med['ex_cpu']:6.2f} s  (wall {med['ex_wall']:.2f} s; ATE {ex_ate:.3f} m)")
     print(f"  rosam / floor                  CPU {med['to_floor']:6.2f}     (target <= 1.5; runs "
           + ", ".join(f"{r['to_floor']:.2f}" for r in rows) + ")")
