@@ -491,6 +491,8 @@ def bench_hot(args):
           f"the rest of rosam's Python (per event, keyframe and update) {per_event:.2f} s")
     print(f"    the driver plus those parts: CPU {med['md_cpu'] + med['few']:.2f} s = "
           f"{(med['md_cpu'] + med['few']) / med['f_cpu']:.2f} x the floor (1.5 x the floor: {1.5 * med['f_cpu']:.2f} s)")
+    print(f"    rosam's gtsam update plus those parts, as if the rest of its Python cost nothing: CPU "
+          f"{med['upd'] + med['few']:.2f} s = {(med['upd'] + med['few']) / med['f_cpu']:.2f} x the floor")
     print(f"  GTSAM RangeISAMExample port    CPU {med['ex_cpu']:6.2f} s  (wall {med['ex_wall']:.2f} s; ATE {ex_ate:.3f} m)")
     print(f"  rosam / floor                  CPU {med['to_floor']:6.2f}     (target <= 1.5; runs "
           + ", ".join(f"{r['to_floor']:.2f}" for r in rows) + ")")
