@@ -5,8 +5,11 @@
                                process() time (gtsam's update, the marginals, the rest), the
                                same factor stream replayed on a bare
                                IncrementalFixedLagSmoother (the gtsam-alone floor; also with
-                               the newest pose read after each update), a minimal Python
-                               driver on the same events (what Python itself costs), a port of
+                               the newest pose read after each update; and rosam's own
+                               stream, Python range factors and all), a minimal Python
+                               driver on the same events (what Python itself costs), rosam's
+                               parts that run a few hundred times in all (marginals, start-up
+                               batch, anchor fits, scale re-fits, rebuilds), a port of
                                GTSAM's RangeISAMExample (range_isam_example.py), the ratios,
                                per-update p99, the slowest process() call (medians of
                                --repeat runs); and `rosam run plaza2` whole process against
@@ -426,7 +429,8 @@ class PartTimer:
             setattr(cls, name, self._originals[label])
 
 
-FEW = ("marginals", "startup", "anchor_fits", "scale_refits", "rebuilds")
+FEW = ("marginals", "startup", "anchor_fits", "scale_refits", "rebuilds")  # rebuilds: Window.recover, what a
+# rebuild (a re-fitted scale, a moved anchor) and a failure recovery run, the solver's update apart
 
 
 def bench_hot(args):
