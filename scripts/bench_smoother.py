@@ -465,8 +465,7 @@ def bench_hot(args):
         cal = next(iter(sm.anchors.calib.values()), (1.0, 0.0))
         md_cpu, md_solver, md_updates = minimal_driver(events, sm.track.start, dict(sm.anchors.xy),
                                                        (float(cal[0]), float(cal[1])), Config().rosam)
-        rows.append(dict(r_cpu=float(cpu.sum()), r_wall=float(wall.sum()), upd=parts["solver_update"],
-                         marg=parts["marginals"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu, own_cpu=own_cpu,
+        rows.append(dict(r_cpu=float(cpu.sum()), r_wall=float(wall.sum()), upd=parts["solver_update"], e_cpu=e_cpu, f_cpu=f_cpu, f_wall=f_wall, fr_cpu=fr_cpu, own_cpu=own_cpu,
                          ex_wall=ex_wall, ex_cpu=ex_cpu, p50=pct(cpu[upd], 50), p99=pct(cpu[upd], 99),
                          w99=pct(wall[upd], 99), slowest=1e3 * cpu.max(),
                          to_floor=float(cpu.sum()) / f_cpu, to_example=float(cpu.sum()) / ex_cpu,
@@ -479,8 +478,8 @@ def bench_hot(args):
           "(the figure on a shared machine)")
     print(f"  rosam process() total          CPU {med['r_cpu']:6.2f} s  (wall {med['r_wall']:.2f} s; final ATE {m_online:.3f} m; "
           f"{sum(o[0] == 'update' for o in ops)} updates)")
-    print(f"    of which gtsam's update {med['upd']:.2f} s, the periodic marginals {med['marg']:.2f} s, "
-          f"the rest (rosam's Python, factor building, the window read) {med['r_cpu'] - med['upd'] - med['marg']:.2f} s")
+    print(f"    of which gtsam's update {med['upd']:.2f} s, the periodic marginals {med['marginals']:.2f} s, "
+          f"the rest (rosam's Python, factor building, the window read) {med['r_cpu'] - med['upd'] - med['marginals']:.2f} s")
     print(f"  rosam estimate() after each odometry event (as the runner asks) CPU {med['e_cpu']:6.2f} s")
     print(f"  gtsam-alone floor (replay)     CPU {med['f_cpu']:6.2f} s  (wall {med['f_wall']:.2f} s)")
     print(f"    the same replay reading the newest pose after each update: CPU {med['fr_cpu']:6.2f} s")

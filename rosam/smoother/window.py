@@ -24,6 +24,8 @@ from .scale import ScaleFit
 # Solver failures gtsam raises through pybind: IndeterminantLinearSystemException and other
 # C++ exceptions arrive as RuntimeError; a key without value as ValueError / IndexError.
 SOLVER_ERRORS = (RuntimeError, ValueError, IndexError, OverflowError, ArithmeticError)
+
+
 def fixed_lag_smoother(wcfg, lag: float) -> gtsam.IncrementalFixedLagSmoother:
     """The window's solver, with the [rosam.window] relinearisation settings."""
     p = gtsam.ISAM2Params()
