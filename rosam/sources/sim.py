@@ -113,7 +113,8 @@ def settings_for(arg: str | None, options: dict[str, str], base: SimConfig) -> t
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """One independent generator per kind of randomness (numpy SeedSequence spawning)."""
-    kinds = ("layout", "path", "known", "odometry", "ranges", "bursts")
+    kinds = ("layout", "path", "known", "odometry", "ranges", "bursts", "tails")  # append only: a
+    # child's draws depend on its index alone, so a new kind leaves every older stream as it was
     children = np.random.SeedSequence(seed).spawn(len(kinds))
     return {k: np.random.default_rng(c) for k, c in zip(kinds, children)}
 
@@ -161,7 +162,7 @@ class SimSource(Source):
         meta = SourceMeta(
             name=spec,
             finite=True,
-            start_pose=tuple(float(v) for v in truth.poses[0]),
+            start_pose=tuple(float(v) for v in truth.poses[0]) if cfg.start_pose_known else None,
             known_anchors=self._known(cfg, rngs["known"]),
             ground_truth=GroundTruth(
                 trajectory=truth,
@@ -228,7 +229,8 @@ class SimSource(Source):
                 parts.append(self._odometry(t0, t1, last, rngs["odometry"]))
             batch = _Batch.concat(parts).sorted()
             ready, carry = (batch, _Batch.empty()) if last else batch.split(t1 - hold)
-            yield from ready.events(self.anchor_ids, self._lateral)
+            yield from ready.events(self.anchor_ids, self._lateral, cfg.stated_sigma or None,
+                                    cfg.odom_states_cov)
 
     def _odometry(self, t0: float, t1: float, last: bool, rng: np.random.Generator) -> "_Batch":
         cfg = self.cfg
@@ -248,7 +250,8 @@ class SimSource(Source):
         dhead = cfg.odom_heading_scale * dh + sh * nh
         first = k == 0  # the first reading only says where motion starts: exactly zero
         dist[first], dhead[first] = 0.0, 0.0
-        return _Batch(t, np.zeros(len(k), dtype=np.int64), np.full(len(k), -1, dtype=np.int64), dist, dhead)
+        return _Batch(t, np.zeros(len(k), dtype=np.int64), np.full(len(k), -1, dtype=np.int64), dist, dhead,
+                      sd=sd, sh=sh)
 
     def _odometry_se2(self, k: np.ndarray, t: np.ndarray, rng: np.random.Generator) -> "_Batch":
         """Body-frame increments between consecutive true poses (exact SE(2) between), noisy:
@@ -267,7 +270,8 @@ class SimSource(Source):
         dhead = cfg.odom_heading_scale * dh + sh * nh
         first = k == 0
         dx[first], dy[first], dhead[first] = 0.0, 0.0, 0.0
-        return _Batch(t, np.zeros(len(k), dtype=np.int64), np.full(len(k), -1, dtype=np.int64), dx, dhead, dy)
+        return _Batch(t, np.zeros(len(k), dtype=np.int64), np.full(len(k), -1, dtype=np.int64), dx, dhead, dy,
+                      sd=sd, sh=sh)
 
     def _ranges(self, t0: float, t1: float, last: bool, rngs, blocked_until: np.ndarray) -> "_Batch":
         cfg = self.cfg
@@ -279,6 +283,8 @@ class SimSource(Source):
         j = m % n
         rng = rngs["ranges"]
         noise = rng.standard_normal(len(m))
+        if cfg.range_tail_dof > 0:  # its own stream: the Gaussian draws after it stay as they were
+            noise = rngs["tails"].standard_t(cfg.range_tail_dof, len(m))
         u_nlos, nlos_bias = rng.random(len(m)), rng.uniform(cfg.nlos_min, cfg.nlos_max, len(m))
         u_drop = rng.random(len(m))
         jitter = np.clip(rng.standard_normal(len(m)), -4.0, 4.0) * cfg.time_jitter_s
@@ -323,19 +329,23 @@ def _in_burst(t, j, t0, t1, cfg: SimConfig, rng: np.random.Generator, blocked_un
 
 class _Batch:
     """Events of one chunk as columns: stamp, kind (0 odometry first at a tie, 1 range),
-    anchor index, and values (distance or dx, dheading, dy) or (range, unused, unused)."""
+    anchor index, and values (distance or dx, dheading, dy) or (range, unused, unused), and
+    for odometry the sigmas its distance and heading noise were drawn with (sd, sh)."""
 
-    FIELDS = ("t", "kind", "anchor", "a", "b", "c")
+    FIELDS = ("t", "kind", "anchor", "a", "b", "c", "sd", "sh")
 
-    def __init__(self, t, kind, anchor, a, b, c=None):
+    def __init__(self, t, kind, anchor, a, b, c=None, sd=None, sh=None):
         self.t, self.kind, self.anchor, self.a, self.b = t, kind, anchor, a, b
-        self.c = np.zeros(len(t)) if c is None else c
+        zeros = np.zeros(len(t))
+        self.c = zeros if c is None else c
+        self.sd = zeros if sd is None else sd
+        self.sh = zeros if sh is None else sh
 
     @classmethod
     def empty(cls) -> "_Batch":
         z = np.zeros(0)
         zi = np.zeros(0, dtype=np.int64)
-        return cls(z, zi, zi, z, z, z)
+        return cls(z, zi, zi, z, z, z, z, z)
 
     @classmethod
     def concat(cls, parts: list["_Batch"]) -> "_Batch":
@@ -351,13 +361,30 @@ class _Batch:
         cut = int(np.searchsorted(self.t, before, side="left"))
         return self._take(slice(0, cut)), self._take(slice(cut, None))
 
-    def events(self, ids: list[str], lateral: bool = False) -> Iterator[Event]:
-        for t, kind, j, a, b, c in zip(self.t.tolist(), self.kind.tolist(), self.anchor.tolist(),
-                                       self.a.tolist(), self.b.tolist(), self.c.tolist()):
+    def events(self, ids: list[str], lateral: bool = False, stated_sigma: float | None = None,
+               states_cov: bool = False) -> Iterator[Event]:
+        for t, kind, j, a, b, c, sd, sh in zip(*(getattr(self, f).tolist() for f in self.FIELDS)):
             if kind:
-                yield RangeEvent(t, ids[j], a)
-            else:  # a differential drive's is a unicycle step; a sliding body's the full increment
-                yield OdometryEvent(t, a, c, b) if lateral else OdometryEvent.unicycle(t, a, b)
+                yield RangeEvent(t, ids[j], a, stated_sigma)
+                continue
+            # a differential drive's is a unicycle step; a sliding body's the full increment
+            ev = OdometryEvent(t, a, c, b) if lateral else OdometryEvent.unicycle(t, a, b)
+            yield dataclasses.replace(ev, cov=_odometry_cov(a, b, sd, sh, lateral)) if states_cov else ev
+
+
+def _odometry_cov(a: float, b: float, sd: float, sh: float, lateral: bool) -> tuple:
+    """The covariance the increment's noise was drawn with, in (dx, dy, dtheta): independent
+    dx, dy and heading draws for a sliding body; for a unicycle step (distance a, heading
+    change b, noises sd, sh) the map (d, dh) -> (d cos(dh/2), d sin(dh/2), dh) applied to
+    diag(sd^2, sh^2), plus sd^2 / 100 across the path, since that map leaves it singular."""
+    if lateral:
+        cov = np.diag([sd * sd, sd * sd, sh * sh])
+    else:
+        m = 0.5 * b
+        jac = np.array([[math.cos(m), -0.5 * a * math.sin(m)], [math.sin(m), 0.5 * a * math.cos(m)], [0.0, 1.0]])
+        cov = jac @ np.diag([sd * sd, sh * sh]) @ jac.T
+        cov[1, 1] += 0.01 * sd * sd
+    return tuple(tuple(float(v) for v in row) for row in cov)
 
 
 def open_sim(arg: str | None, options: dict[str, str], config) -> Source:

@@ -61,6 +61,9 @@ class SimConfig:
     odom_heading_floor: float = knob(0.002, lo=0.0, hi=10.0)  # rad
     odom_scale: float = knob(1.0, lo=0.0, lo_open=True, hi=10.0)  # reported distance = odom_scale * true (wheel radius error)
     odom_heading_scale: float = knob(1.0, lo=-10.0, hi=10.0)  # reported heading change = this * true (track width error)
+    odom_states_cov: bool = knob(False, why=(
+        "each odometry event states the covariance its noise was drawn with (a PyFG edge, a ROS "
+        "twist covariance): an honest statement of the odometry's quality"))
 
     # ranges: measured = range_scale * true + range_offset + N(0, range_sigma) [+ NLOS bias]
     range_rate: float = knob(20.0, lo=0.0, lo_open=True, hi=1000.0)  # Hz per anchor, polled round-robin
@@ -75,10 +78,18 @@ class SimConfig:
     burst_rate: float = knob(0.0, lo=0.0, hi=100.0)  # dropout bursts per anchor per second (all of its ranges lost)
     burst_s: float = knob(2.0, lo=0.0, lo_open=True, hi=1e5)  # mean burst length (s, exponential)
     time_jitter_s: float = knob(0.0, lo=0.0, hi=10.0)  # std of the range stamp error (s), clipped at 4 sigma
+    range_tail_dof: float = knob(0.0, lo=0.0, hi=1000.0, why=(
+        "heavy-tailed range noise: Student-t with this many degrees of freedom, scaled by range_sigma "
+        "(acoustic multipath; 0: Gaussian)"))
+    stated_sigma: float = knob(0.0, lo=0.0, hi=1000.0, why=(
+        "the sigma every range states, as a device or a factor-graph file does (m; 0: none). Set "
+        "below the real noise it is an optimistic statement, above it a pessimistic one"))
 
     # anchors known before the run (tape survey): positions are truth + N(0, known_sigma)
     known_anchors: bool = False
     known_sigma: float = knob(0.1, lo=0.0, hi=1000.0)  # m
+    start_pose_known: bool = knob(True, why="the source states the robot's true start pose; off, "
+                                  "the estimators start where a live run does, with none")
 
 
 def knob_problem(cfg: SimConfig) -> str | None:

@@ -63,6 +63,39 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
                 {"odometry": False, "known_anchors": True, "known_sigma": 0.05, "field_size": 12.0,
                  "field_size_y": 9.0, "margin": 0.0, "speed": 0.8, "duration_s": 116.0,
                  "range_rate": 10.0, "range_sigma": 0.08}),
+    # Kinds of held-out data (issue 22): each stands for a kind of public range-aided log the
+    # project is judged on but does not have, so a fix is checked on more than Plaza's scale.
+    "room": ("a small room: 4 UWB anchors in the corners of a 2.4 m square, 15 min of figure-eight laps "
+             "inside it at 0.25 m/s, wheel odometry, 7.8 Hz of ranges in all stating 0.1 m (true 0.05 m), "
+             "no anchor knowledge, no start pose",
+             {"field_size": 2.4, "margin": 0.0, "speed": 0.25, "duration_s": 900.0, "range_rate": 1.95,
+              "range_sigma": 0.05, "stated_sigma": 0.1, "start_pose_known": False,
+              "odom_heading_noise": 0.1, "odom_heading_scale": 1.03, "odom_heading_per_m": 0.05}),
+    "acoustic": ("an acoustic field: 4 beacons on an 800 m square, a vehicle on lawnmower lanes at 1.5 m/s "
+                 "for an hour, one range per beacon every 40 s, heavy-tailed (Student-t, 3 dof, 3 m scale, "
+                 "10 % multipath up to +20 m) but stating 0.75 m, odometry stating its covariance",
+                 {"trajectory": "lawnmower", "field_size": 800.0, "margin": 100.0, "speed": 1.5,
+                  "duration_s": 3600.0, "range_rate": 0.025, "range_sigma": 3.0, "range_tail_dof": 3.0,
+                  "nlos_rate": 0.1, "nlos_min": 2.0, "nlos_max": 20.0, "stated_sigma": 0.75,
+                  "odom_rate": 1.0, "odom_dist_noise": 0.01, "odom_heading_noise": 0.01,
+                  "odom_heading_per_m": 0.0001, "odom_heading_floor": 0.0001, "odom_states_cov": True}),
+    "survey": ("a survey: 50 beacons at random on a 400 m field, each known to 2 m (priors), a vehicle on "
+               "lawnmower lanes at 1.5 m/s ranging a beacon only within 40 m, so each about once or "
+               "twice, 1 m noise stated as 0.1 m",
+               {"trajectory": "lawnmower", "layout": "random", "n_anchors": 50, "field_size": 400.0,
+                "margin": 20.0, "speed": 1.5, "duration_s": 1900.0, "range_rate": 0.025, "max_range": 40.0,
+                "range_sigma": 1.0, "stated_sigma": 0.1, "known_anchors": True, "known_sigma": 2.0,
+                "odom_rate": 5.0, "odom_dist_noise": 0.01, "odom_heading_noise": 0.01,
+                "odom_heading_per_m": 0.0002, "odom_heading_floor": 0.0002}),
+    "precise": ("near-perfect odometry and one anchor: wheel odometry 20x better than the default, stating "
+                "its covariance, an S-shaped drive at 0.5 m/s round one unknown UWB anchor (0.1 m noise) "
+                "in a 10 m field, 180 s",
+                {"n_anchors": 1, "layout": "grid", "field_size": 10.0, "margin": 2.0, "speed": 0.5,
+                 "duration_s": 180.0, "range_sigma": 0.1, "odom_dist_noise": 0.0025,
+                 "odom_dist_floor": 0.0001, "odom_heading_noise": 0.0025, "odom_heading_per_m": 0.001,
+                 "odom_heading_floor": 0.0001, "odom_states_cov": True}),
+    "pessimistic": ("default with a pessimistic statement: ranges of 0.05 m noise stating 0.5 m",
+                    {"range_sigma": 0.05, "stated_sigma": 0.5}),
 }
 
 
