@@ -1,7 +1,8 @@
 """Checks on a finished run that no single metric shows: what would otherwise degrade silently.
 
 Each check adds its figures to the estimator's metrics.json entry and returns a one-line
-warning for the console: internal errors (an estimator's exception), stalls (one process()
+warning for the console (also in metrics.json's ``warnings`` and report.md): internal errors
+(an estimator's exception), solver errors it survived, stalls (one process()
 call far longer than the rest, which a p99 hides), trajectories too short to score, and
 anchors further from the truth than their own covariance admits.
 """
@@ -19,6 +20,7 @@ def run_warnings(result, metrics: dict, config) -> list[str]:
     for name, run in result.runs.items():
         m = metrics["estimators"][name]
         warnings += _internal_errors(name, run, m)
+        warnings += _solver_errors(name, m)
         warnings += _stalls(name, run, m, config.run.stall_s)
         warnings += _short_trajectories(name, run, result)
         warnings += _overconfident_anchors(name, m, config.run.anchor_overconfidence_sigmas)
@@ -36,6 +38,20 @@ def _internal_errors(name: str, run, m: dict) -> list[str]:
         return []
     return [f"{name}: {m['internal_errors']} internal error(s), results may be degraded: "
             + "; ".join(messages[:2])]
+
+
+def _solver_errors(name: str, m: dict) -> list[str]:
+    """Errors the solver raised and the estimator survived (it went on from its last good
+    estimate, or kept what it had): never silent, since each one may have cost accuracy."""
+    stats = m.get("stats") or {}
+    n = int(stats.get("solver_errors") or 0)
+    m["solver_errors"] = n
+    if not n:
+        return []
+    recoveries = int(stats.get("solver_recoveries") or 0)
+    messages = list(stats.get("solver_error_messages") or [])
+    return [f"{name}: {n} solver error(s) ({recoveries} window recovery(ies)); it went on from its last "
+            "good estimate: " + "; ".join(messages[:2])]
 
 
 def _stalls(name: str, run, m: dict, stall_s: float) -> list[str]:

@@ -97,6 +97,9 @@ def report_markdown(metrics: dict, meta, config, config_path: str | None, skippe
         f"- configuration: {config_path or 'defaults'} (in full below and in config.json)",
     ]
     parts += [f"- skipped: `{n}` ({why})" for n, why in skipped.items()]
+    warnings = metrics.get("warnings") or []
+    if warnings:
+        parts += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
     parts += ["", "## Metrics", "", md_table(metrics_rows(metrics)), "",
               "ATE: position RMSE after a rigid 2-D alignment onto ground truth; anchor errors use the "
               "trajectory's alignment. Residuals are over the final (refined when there is one) trajectory."]

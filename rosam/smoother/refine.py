@@ -175,9 +175,10 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
 # ---------------------------------------------------------------------------------------------
 # the whole-log batch on the smoother's parts
 
-def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors) -> None:
+def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_error) -> None:
     """One batch over every factor of the log, from the smoother's estimate; updates keyframes,
-    anchors and calibration when the joint robust cost went down."""
+    anchors and calibration when the joint robust cost went down. ``on_error(e, solver=True)``
+    is told of every solver error met on the way (a marginal refused, say)."""
     deadline = time.monotonic() + cfg.refine.max_s if cfg.refine.max_s > 0 and math.isfinite(cfg.refine.max_s) else None
     full, before = full_graph(track, log, anchors, ranges, hold)  # the joint cost, to check against
     if cfg.refine.method == "custom":
@@ -190,11 +191,11 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors) -> 
                 anchors.cov[a] = marg.marginalCovariance(L(j))
             for ck in anchors.calib:
                 anchors.calib_cov[ck] = marg.marginalCovariance(ck)
-        except solver_errors:
-            pass
+        except solver_errors as e:
+            on_error(e, solver=True)
         anchors.publish()
         return
-    _alternating(cfg, track, log, anchors, hold, stats, solver_errors, ranges.noise, full, before, deadline)
+    _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before, deadline)
 
 
 def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats) -> bool:
@@ -220,7 +221,7 @@ def range_arrays(recs, anchors, cindex) -> RangeArrays:
         calib=np.fromiter((cindex[anchors.key(r.anchor)] for r in recs), dtype=np.int64, count=n))
 
 
-def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, noise, full, before, deadline) -> None:
+def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, noise, full, before, deadline) -> None:
     n_kf = len(track)
     ckeys = list(anchors.calib)
     R = range_arrays(log.all_ranges(), anchors, {ck: m for m, ck in enumerate(ckeys)})
@@ -259,6 +260,6 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, noise, fu
         marg = gtsam.Marginals(graph, result)
         for a, j in anchors.index.items():
             anchors.cov[a] = marg.marginalCovariance(L(j))
-    except solver_errors:
-        pass
+    except solver_errors as e:
+        on_error(e, solver=True)
     anchors.publish()

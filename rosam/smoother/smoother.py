@@ -225,17 +225,20 @@ class Smoother:
             try:
                 self.anchors.noise.restate(self.log.all_ranges())
                 refine_log(self.cfg, self.track, self.log, self.anchors, self.ranges, self.hold, self.stats,
-                           SOLVER_ERRORS)
+                           SOLVER_ERRORS, self._error)
             except SOLVER_ERRORS as e:
-                self._error(e)
+                self._error(e, solver=True)
         return self.final_trajectory()
 
     def calibration(self) -> RangeCalibration:
         return self.anchors.calibration()
 
-    def _error(self, e: Exception, counted: bool = True) -> None:
-        key = "solver_errors" if not counted else "internal_errors"
+    def _error(self, e: Exception, solver: bool = False) -> None:
+        """An exception caught inside: a solver's (gtsam refusing a system, e.g. an
+        IndeterminantLinearSystem; the run goes on from the last good estimate) or any other
+        (a defect). Both are counted with their first messages; checks.py warns of each."""
+        key = "solver_errors" if solver else "internal_errors"
         self.stats.extra[key] = self.stats.extra.get(key, 0) + 1
-        msgs = self.stats.extra.setdefault("error_messages", [])
+        msgs = self.stats.extra.setdefault("solver_error_messages" if solver else "error_messages", [])
         if len(msgs) < 5:
             msgs.append(f"{type(e).__name__}: {e}"[:300])

@@ -173,7 +173,7 @@ class Startup:
         try:
             adopt(self._solve(graph, values), 0, len(self.track), self.track, an)
         except SOLVER_ERRORS as e:
-            self.errors(e)
+            self.errors(e, solver=True)
         self.active = False
         self.stats.extra["startup_s"] = float(self.track.kf_t[-1] - self.track.kf_t[0])
 
@@ -210,7 +210,8 @@ class Startup:
                     v.update(ck, np.array([1.0, b0]))
                 try:
                     res = levenberg_marquardt(graph, v, iters, budget=budget)
-                except SOLVER_ERRORS:
+                except SOLVER_ERRORS as e:
+                    self.errors(e, solver=True)
                     continue
                 cost = graph.error(res)
                 tried.append((b0, float(cost)))

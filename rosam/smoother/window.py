@@ -107,7 +107,7 @@ class Window:
             self._read()
             self._good_ranges = self.n_ranges
         except SOLVER_ERRORS as e:
-            self.errors(e)
+            self.errors(e, solver=True)
             self.recover()
         self.marginals()
 
@@ -182,7 +182,7 @@ class Window:
             self._read() if full else self._read_latest(lo)
             self._good_ranges = self.n_ranges
         except SOLVER_ERRORS as e:
-            self.errors(e, counted=False)
+            self.errors(e, solver=True)
             self.recover()
         self.stats.extra["updates"] += 1
         if self.stats.extra["updates"] % every == 0:
@@ -275,8 +275,8 @@ class Window:
         if self.isam is not None:
             try:
                 self._read()
-            except SOLVER_ERRORS:
-                pass
+            except SOLVER_ERRORS as e:
+                self.errors(e, solver=True)
 
     def _read(self) -> None:
         est = self.isam.calculateEstimate()
@@ -319,7 +319,8 @@ class Window:
         else:
             try:
                 cov = self.isam.marginalCovariance(X(s))
-            except SOLVER_ERRORS:
+            except SOLVER_ERRORS as e:
+                self.errors(e, solver=True)
                 return None
             self._solved = (s, cov)
         for rec in self._waiting(n + 1):  # odometry alone since: its prediction is the marginal
@@ -349,8 +350,8 @@ class Window:
                 if np.all(np.isfinite(cc)):
                     an.calib_cov[ck] = cc
             an.publish()
-        except SOLVER_ERRORS:
-            pass
+        except SOLVER_ERRORS as e:
+            self.errors(e, solver=True)
 
     # ------------------------------------------------------------------ recovery
     def rebuild(self) -> None:
@@ -362,8 +363,8 @@ class Window:
         if self.isam is not None:
             try:  # the oldest pose keeps what the window knew of it
                 oldest = self.isam.marginalCovariance(X(self.lo))
-            except SOLVER_ERRORS:
-                pass
+            except SOLVER_ERRORS as e:
+                self.errors(e, solver=True)
         self.recover(counted=False, oldest_cov=oldest)
 
     def recover(self, counted: bool = True, oldest_cov=None) -> None:
@@ -418,5 +419,5 @@ class Window:
                 self._good_ranges = self.n_ranges
                 return
             except SOLVER_ERRORS as e:
-                self.errors(e, counted=False)
+                self.errors(e, solver=True)
         self.isam = None  # give up on the window; the next keyframe builds a fresh one
