@@ -282,10 +282,11 @@ def test_module_does_not_import_gtsam():
     assert out.stdout.strip() == "False"
 
 
-def test_ranges_that_contradict_their_stated_sigma_leave_the_anchor_pending():
-    """Do no harm: a fit over dead-reckoned positions whose residuals are far above the sigma
-    the ranges state (heavy-tailed or mis-framed ranges) is not entered; with the stated sigma
-    honest, the same geometry fixes the anchor."""
+def test_a_stated_sigma_is_a_prior_the_fit_weighs_by_the_data():
+    """A stated sigma is not taken at its word: the fit finds the ranges' own spread, reports a
+    statement far from it (optimistic or pessimistic) and makes every decision in that spread's
+    units. Ranges 20x noisier than they state over a 12 m path wait for more geometry (and say
+    so), instead of entering at the statement or being refused for it; honest ones enter."""
     from rosam.smoother.anchor_init import AnchorInitializer
 
     rng = np.random.default_rng(5)
@@ -293,7 +294,8 @@ def test_ranges_that_contradict_their_stated_sigma_leave_the_anchor_pending():
     s = np.linspace(0, 2 * np.pi, 120)
     path = np.column_stack([5 + 6 * np.cos(s), 5 + 4 * np.sin(s)])
     true = np.linalg.norm(path - anchor, axis=1)
-    for noise, stated, fixed in [(0.1, 0.1, True), (2.0, 0.1, False)]:
+    for noise, stated, fixed, note in [(0.1, 0.1, True, None), (2.0, 0.1, False, "optimistic"),
+                                       (0.05, 0.5, True, "pessimistic")]:
         init = AnchorInitializer(robust_scale_m=0.5)
         r = true + rng.normal(0, noise, len(true))
         for k in range(len(true)):
@@ -302,9 +304,11 @@ def test_ranges_that_contradict_their_stated_sigma_leave_the_anchor_pending():
         assert (res is not None) == fixed
         pending = init.pending(set())
         if fixed:
-            assert np.linalg.norm(res.xy - anchor) < 0.2 and "A" not in pending
+            assert np.linalg.norm(res.xy - anchor) < 3 * noise and "A" not in pending
+            assert res.noise_sigma_m == pytest.approx(noise, rel=0.3) and res.stated_sigma_m == stated
         else:
-            assert "ranges disagree with dead reckoning" in pending["A"]
+            assert f"stated sigma {stated:.2f} m is {note}" in pending["A"], pending
+            assert "min_baseline_sigmas" in pending["A"]
 
 
 def test_a_fit_that_is_not_accepted_says_why_it_waits():
@@ -320,8 +324,8 @@ def test_a_fit_that_is_not_accepted_says_why_it_waits():
     r = np.linalg.norm(path - anchor, axis=1) + rng.normal(0, 0.1, len(s))
     r[::3] += 4.0  # a third of them NLOS
     for cfg, why in [(AnchorInitConfig(), None),
-                     (AnchorInitConfig(max_extent_m=1e-3), "cost valley"),
-                     (AnchorInitConfig(max_sigma_m=1e-4), "fit too uncertain"),
+                     (AnchorInitConfig(max_extent_sigmas=1e-3), "cost valley"),
+                     (AnchorInitConfig(max_sigma_sigmas=1e-4), "fit too uncertain"),
                      (AnchorInitConfig(min_inlier_fraction=0.9), "too few ranges fit")]:
         init = AnchorInitializer(cfg, robust_scale_m=0.5)
         for k in range(len(s)):
@@ -332,3 +336,35 @@ def test_a_fit_that_is_not_accepted_says_why_it_waits():
             assert res is not None and np.linalg.norm(res.xy - anchor) < 1.0 and not pending
         else:
             assert res is None and why in pending["A"], pending
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_initialiser_decides_alike_at_every_scale(seed):
+    """Every decision is in the fit's own noise units: the same geometry at 1/5, 1 and 40 times
+    the size, with noise in proportion (a 2 m room, a plaza, an acoustic field), fixes the
+    anchor after about the same number of ranges and within its claimed sigma, though the
+    initialiser's first scale (0.5 m) is the same for all."""
+    rng = np.random.default_rng(seed)
+    base_anchor = np.array([4.0, 9.0])
+    s = np.linspace(0, 1.5 * np.pi, 150)
+    path = np.column_stack([5 + 6 * np.cos(s), 5 + 4 * np.sin(s)])
+    unit_noise = rng.standard_normal(len(s))
+    found = []
+    for size in (0.2, 1.0, 40.0):
+        init = AnchorInitializer(robust_scale_m=0.5)
+        p, a = path * size, base_anchor * size
+        r = np.linalg.norm(p - a, axis=1) + 0.2 * size * unit_noise
+        at = None
+        for k in range(len(s)):
+            init.add("A", p[k], r[k], float(k))
+            res = init.try_initialize("A")
+            if res is not None and at is None:
+                at = (k, res.xy / size, res.fit_sigma_m / size)
+        assert at is not None, (size, init.pending(set()))
+        found.append(at)
+    ks = [k for k, _, _ in found]
+    cfg = AnchorInitConfig()
+    # within one re-solve interval at its longest backoff: the same moment
+    assert max(ks) - min(ks) <= cfg.max_backoff * cfg.recompute_every, ks
+    for _, xy, sd in found:  # right, in proportion, within what the fit claims
+        assert np.linalg.norm(xy - base_anchor) < 4.0 * sd

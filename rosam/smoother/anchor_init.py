@@ -33,6 +33,9 @@ class AnchorInit:
     # Worst one-sigma of the fit from range noise alone (``cov`` also holds the effect of an
     # uncalibrated scale, see AnchorInitConfig.scale_sigma); this is what is gated.
     fit_sigma_m: float = 0.0
+    # The ranges' noise as the fit found it (robust residual spread): the unit of every test.
+    noise_sigma_m: float = 0.0
+    stated_sigma_m: float = math.nan  # what the ranges stated (median), nan when nothing
 
 
 @dataclass
@@ -52,13 +55,20 @@ class _Track:
 
 class AnchorInitializer:
     """Accumulates (robot position, range) per anchor and multilaterates when the batch can
-    fix the anchor. ``robust_scale_m``: loss scale and inlier unit (about the range sigma)."""
+    fix the anchor. ``robust_scale_m``: the first fit's loss scale for ranges that state no
+    sigma (the smoother keeps it at its current range noise); a stated sigma times
+    ``stated_factor`` is the first for those that do. Every decision is then made in units of
+    the fit's own robust residual spread, so one set of thresholds holds in a 2 m room and on
+    a kilometre field; ``sigma_floor_m`` only keeps that unit above zero."""
 
-    def __init__(self, cfg: AnchorInitConfig | None = None, robust_scale_m: float = 0.5):
+    def __init__(self, cfg: AnchorInitConfig | None = None, robust_scale_m: float = 0.5,
+                 sigma_floor_m: float = 0.03):
         self.cfg = cfg = cfg or AnchorInitConfig()
         self.min_ranges = max(int(cfg.min_ranges), 3)
         self.max_window = max(int(cfg.max_window), self.min_ranges, 8)
         self.robust_scale_m = float(robust_scale_m) if robust_scale_m > 0 else 0.5
+        self.stated_factor = 1.0
+        self.sigma_floor_m = max(float(sigma_floor_m), 1e-6)
         # Range calibration applied before solving (measured = scale * true + offset); the
         # smoother sets it from its own estimate so later anchors start calibrated.
         self.range_scale, self.range_offset = 1.0, 0.0
@@ -161,8 +171,10 @@ class AnchorInitializer:
     def _why_not_good(self, res: AnchorInit) -> str:
         """Why an unambiguous fit is not trusted yet, or "" when it is."""
         cfg = self.cfg
-        if not res.fit_sigma_m <= cfg.max_sigma_m:  # NaN is not trusted either
-            return f"fit too uncertain ({res.fit_sigma_m:.2f} m > anchor_init.max_sigma_m = {cfg.max_sigma_m:g} m)"
+        limit = cfg.max_sigma_sigmas * res.noise_sigma_m
+        if not res.fit_sigma_m <= limit:  # NaN is not trusted either
+            return (f"fit too uncertain ({res.fit_sigma_m:.2f} m > anchor_init.max_sigma_sigmas = "
+                    f"{cfg.max_sigma_sigmas:g} x the ranges' {res.noise_sigma_m:.2f} m)")
         if not res.inlier_fraction >= cfg.min_inlier_fraction:
             return (f"too few ranges fit ({res.inlier_fraction:.0%} within the robust scale < "
                     f"anchor_init.min_inlier_fraction = {cfg.min_inlier_fraction:.0%})")
@@ -177,22 +189,31 @@ class AnchorInitializer:
             out[a] = tr.reason or f"collecting ranges ({len(tr.r)} of {self.min_ranges})"
         return out
 
-    def _disagrees(self, xy: np.ndarray, p: np.ndarray, r: np.ndarray, stated: np.ndarray) -> str:
-        """Why the fit contradicts the ranges' stated sigma, or "" when it does not (or none is
-        stated): the fit treats the dead-reckoned positions as exact, so a robust residual
-        spread far above what the ranges claim means ranges and odometry disagree."""
-        z = self.cfg.stated_sigma_z
-        known = np.isfinite(stated)
-        if z <= 0 or known.sum() < self.min_ranges:
-            return ""
-        res = r[known] - np.hypot(*(p[known] - xy).T)
+    def _noise(self, xy: np.ndarray, p: np.ndarray, r: np.ndarray) -> float:
+        """The ranges' noise as a fit at ``xy`` shows it: the robust spread (MAD about the
+        median) of its residuals, floored. It holds dead reckoning's drift too: what the fit
+        can tell the anchor to is the ranges' noise and the path's error together."""
+        res = r - np.hypot(*(p - xy).T)
         spread = 1.4826 * float(np.median(np.abs(res - np.median(res))))
-        sigma = float(np.median(stated[known]))
-        allowed = sigma * (1.0 + z / math.sqrt(2.0 * known.sum()))
-        if spread <= allowed:
+        return max(spread, self.sigma_floor_m) if math.isfinite(spread) else math.inf
+
+    def _statement(self, stated: np.ndarray, found: float, n: int) -> str:
+        """Whether the ranges' stated sigma is far from what the fit found (either way), as a
+        note for ``pending``; "" when it holds or nothing is stated. The statement is a prior:
+        the ranges are weighed by what the data shows (range_noise.hint_stated)."""
+        z = self.cfg.stated_sigma_z
+        if z <= 0 or not np.isfinite(stated).any():
             return ""
-        return (f"ranges disagree with dead reckoning: fit residual {spread:.2f} m > {allowed:.2f} m "
-                f"allowed by the stated sigma {sigma:.2f} m")
+        sigma = float(np.nanmedian(stated))
+        se = z / math.sqrt(2.0 * max(n, 1))
+        if sigma * (1.0 - se) <= found <= sigma * (1.0 + se):
+            return ""
+        kind = "optimistic" if found > sigma else "pessimistic"
+        return f"stated sigma {sigma:.2f} m is {kind}: the fit's ranges spread {found:.2f} m"
+
+    def _fit(self, p: np.ndarray, r: np.ndarray, scale: float):
+        hyps = find_hypotheses(p, r, scale, loss=_LOSS, merge_radius_m=2.0 * scale, seed=0)
+        return hyps, assess(hyps, scale, self.cfg.resolve_chi2)
 
     def _solve(self, anchor: str, tr: _Track) -> AnchorInit | None:
         cfg = self.cfg
@@ -200,38 +221,55 @@ class AnchorInitializer:
             return None
         p = np.asarray(tr.xy)
         r = np.maximum((np.asarray(tr.r) - self.range_offset) / self.range_scale, 0.0)
-        if baseline_m(p) < cfg.min_baseline_m:
-            tr.reason = f"the robot has not moved {cfg.min_baseline_m:g} m while ranging it"
+        stated = np.asarray(tr.stated)
+        known = np.isfinite(stated)
+        # the first scale: what the ranges state (times what the data said of statements so
+        # far), else the current range noise
+        s0 = float(np.median(stated[known])) * self.stated_factor if known.any() else self.robust_scale_m
+        base = baseline_m(p)
+        if base < cfg.min_baseline_sigmas * self.sigma_floor_m:
+            tr.reason = "the robot has not moved while ranging it"
             return None
         self.solves += 1
         tr.solved_once, tr.new_since_solve = True, 0
         tr.geometry_at_solve = self._geometry(p)
         tr.interval = min(max(tr.interval, cfg.recompute_every / 1.5) * 1.5, cfg.max_backoff * cfg.recompute_every)
-        hyps = find_hypotheses(p, r, self.robust_scale_m, loss=_LOSS, seed=0)
-        plausible, ambiguous = assess(hyps, self.robust_scale_m, cfg.resolve_chi2)
+        scale = s0
+        hyps, (plausible, ambiguous) = self._fit(p, r, scale)
+        if plausible:
+            found = self._noise(plausible[0].xy, p, r)
+            if not 1.0 / cfg.rescale_ratio <= found / scale <= cfg.rescale_ratio:
+                scale = found
+                hyps, (plausible, ambiguous) = self._fit(p, r, scale)
         if not plausible:
             tr.reason = "no plausible fit yet"
             return None
         best = plausible[0]
-        why = self._disagrees(best.xy, p, r, np.asarray(tr.stated))
-        if why:
-            tr.reason = why
+        noise = self._noise(best.xy, p, r)
+        note = self._statement(stated[known], noise, int(known.sum()))
+        if base < cfg.min_baseline_sigmas * noise:
+            tr.reason = "; ".join(filter(None, (
+                f"the robot has moved {base:.2f} m while ranging it < anchor_init.min_baseline_sigmas = "
+                f"{cfg.min_baseline_sigmas:g} x the ranges' {noise:.2f} m", note)))
             return None
         tr.reason = "mirror image not excluded yet (the path must bend)" if ambiguous else ""
         if not ambiguous:
-            extent = valley_extent(best.xy, p, r, self.robust_scale_m, loss=_LOSS)
-            if not extent <= cfg.max_extent_m:
+            extent = valley_extent(best.xy, p, r, scale, loss=_LOSS)
+            if not extent <= cfg.max_extent_sigmas * noise:
                 # Not fixed yet: report it as ambiguous (the valley is the alternative).
                 ambiguous = True
-                tr.reason = (f"the fit's cost valley is {extent:.1f} m long (> anchor_init.max_extent_m = "
-                             f"{cfg.max_extent_m:g} m): the ranges do not pin it yet")
+                tr.reason = (f"the fit's cost valley is {extent:.2f} m long (> anchor_init.max_extent_sigmas = "
+                             f"{cfg.max_extent_sigmas:g} x the ranges' {noise:.2f} m): the ranges do not pin it yet")
         out = AnchorInit(anchor=anchor, xy=best.xy.copy(), cov=best.cov.copy(),
                          hypotheses=[h.xy.copy() for h in plausible], ambiguous=ambiguous,
                          inlier_fraction=best.inlier_fraction,
-                         rms_residual_m=best.rms_residual_m, n_used=len(r))
+                         rms_residual_m=best.rms_residual_m, n_used=len(r), noise_sigma_m=noise,
+                         stated_sigma_m=float(np.median(stated[known])) if known.any() else math.nan)
         out.fit_sigma_m = float(math.sqrt(max(np.linalg.eigvalsh(out.cov)[-1], 0.0)))
         if cfg.scale_sigma > 0:
-            out.cov = out.cov + scale_consider_cov(out.xy, p, r, cfg.scale_sigma, 3.0 * self.robust_scale_m)
+            out.cov = out.cov + scale_consider_cov(out.xy, p, r, cfg.scale_sigma, 3.0 * scale)
         if not ambiguous:
             tr.reason = self._why_not_good(out)
+        if note:
+            tr.reason = f"{tr.reason}; {note}" if tr.reason else note
         return out

@@ -30,7 +30,8 @@ class Anchors:
         """``noise``: the range noise the track places ranges with (one object, shared)."""
         self.cfg, self.acfg, self.known, self.stats = cfg, cfg.anchors, known, stats
         self.noise = noise
-        self.init = AnchorInitializer(cfg.anchor_init, robust_scale_m=cfg.range.sigma)
+        self.init = AnchorInitializer(cfg.anchor_init, robust_scale_m=cfg.range.sigma,
+                                      sigma_floor_m=cfg.range.sigma_min)
         self.index: dict[str, int] = {}
         self.xy: dict[str, np.ndarray] = {}
         self.first: dict[str, np.ndarray] = {}
@@ -124,11 +125,15 @@ class Anchors:
             if self.init.solves - solves >= self.acfg.max_solves_per_keyframe:
                 self._turn = k + n
                 break
+            # the initialiser's first scale: the range noise as it stands now
+            self.init.robust_scale_m, self.init.stated_factor = self.noise.sigma, self.noise.stated_factor
             res = self.init.try_initialize(a)
             if res is None or res.ambiguous:
                 continue
             if not (np.all(np.isfinite(res.xy)) and np.all(np.isfinite(res.cov))):
                 continue
+            if res.stated_sigma_m > 0:  # what the fit found of the ranges' statement
+                self.noise.hint_stated(res.noise_sigma_m / res.stated_sigma_m)
             cov = self.acfg.init_cov_inflation * np.asarray(res.cov) + np.eye(2) * self.acfg.init_sigma_floor ** 2
             out.append((a, res.xy, cov))
         return out
@@ -165,10 +170,9 @@ class Anchors:
         S = rec.sigma ** 2 + s * s * v
         if abs(y) <= self.acfg.gate_sigma * math.sqrt(S):
             self._rejects_in_row[a] = 0
-            # A sample of the range noise (range_noise.py): not a lockout's pass-through (likely
-            # an outlier), nor a range that states its sigma.
-            if rec.stated is None:
-                self.noise.innovation(rec, y)
+            # A sample of the range noise (range_noise.py), not a lockout's pass-through (likely
+            # an outlier); one that states its sigma is a sample of how true the statement is.
+            self.noise.innovation(rec, y)
             return True
         n = self._rejects_in_row.get(a, 0) + 1
         self._rejects_in_row[a] = n

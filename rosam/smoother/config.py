@@ -66,6 +66,9 @@ class RangeConfig:
     sigma_min: float = knob(0.03, **_POS, why="floor of the estimate (m): UWB ranges are no better "
                             "than a few cm, and a MAD of quantised or repeated ranges can be 0")
     sigma_max: float = knob(5.0, **_POS, why="ceiling of the estimate (m)")
+    stated_factor_max: float = knob(100.0, lo=1.0, hi=1e6, why="the data's factor on a stated sigma "
+                                    "(its real noise over its statement) is kept within [1/this, this]: "
+                                    "a statement off by more is not a statement of this ranger")
     robust_kernel: str = knob("huber", choices=("huber", "tukey", "cauchy", "none"),
                               why="bounds the pull of NLOS ranges the gate lets through")
     robust_k: float = knob(1.345, **_POS, why="kernel width in sigmas")
@@ -205,8 +208,9 @@ class AnchorInitConfig:
 
     min_ranges: int = knob(12, lo=3, hi=100000, why="ranges before trying: 3 fix a point, more "
                            "out-vote outliers")
-    min_baseline_m: float = knob(4.0, **_NONNEG, why="the robot must have moved this far: a "
-                                 "standing robot only says 'somewhere on a circle'")
+    min_baseline_sigmas: float = knob(8.0, **_NONNEG, why="the robot must have moved this many "
+                                      "range sigmas (the fit's own noise scale) while ranging: a "
+                                      "standing robot only says 'somewhere on a circle'")
     max_window: int = knob(150, lo=8, hi=100000, why="ranges kept per anchor; when full the older "
                            "half is thinned by two (old baseline kept at bounded cost)")
     recompute_every: int = knob(5, lo=1, hi=100000, why="re-solve after this many new ranges")
@@ -215,17 +219,22 @@ class AnchorInitConfig:
                             "does not pay a solve every few ranges")
     resolve_chi2: float = knob(12.0, **_POS, why="likelihood ratio a mirror / competitor must "
                                "lose by before the anchor is fixed")
-    max_sigma_m: float = knob(2.0, **_POS, why="the fit's worst one-sigma must be below this")
-    max_extent_m: float = knob(1.5, **_POS, why="... and its cost valley no longer: from a short "
-                               "arc the covariance alone is too optimistic")
+    max_sigma_sigmas: float = knob(4.0, **_POS, why="the fit's worst one-sigma, in range sigmas (its "
+                                   "geometry's dilution of precision), must be below this")
+    max_extent_sigmas: float = knob(3.0, **_POS, why="... and its cost valley no longer, in range "
+                                    "sigmas: from a short arc the covariance alone is too optimistic")
+    rescale_ratio: float = knob(1.5, lo=1.0, hi=1e6, why="a fit whose robust residual spread is off "
+                                "the scale it was made with by more than this factor (either way) is "
+                                "made again at its own spread: the ranges' noise is the data's, not "
+                                "the configured or stated one")
     min_inlier_fraction: float = knob(0.6, lo=0.0, hi=1.0, why="fewer inliers: not trusted yet")
     scale_sigma: float = knob(0.05, **_NONNEG, why="an uncalibrated range scale's one sigma: its "
                               "effect on the anchor (radial) is added to the covariance")
     stated_sigma_z: float = knob(4.0, **_NONNEG, why="when the ranges state their sigma, a fit "
-                                 "whose robust residual spread is this many standard errors above "
-                                 "it means ranges and dead reckoning disagree (heavy-tailed or "
-                                 "mis-framed ranges): the anchor waits, so the ranges do no harm; "
-                                 "0 = off")
+                                 "whose robust residual spread is this many standard errors off it "
+                                 "(either way) shows the statement wrong: it is reported, and the "
+                                 "ranges are weighed by the data's spread instead (0 = never "
+                                 "reported)")
 
 
 @dataclass

@@ -65,6 +65,7 @@ class RangeRecord:
     t: float
     stated: float | None = None  # the range's own sigma when the source states one
     noise: float | None = None  # else the estimated range noise it was placed with (range_noise.py)
+    placed: float | None = None  # a stated sigma times the data's factor on it, when placed
 
 
 class NoiseCache:

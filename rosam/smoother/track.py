@@ -183,10 +183,11 @@ class Track:
         """The range on the latest keyframe at offset ``rel`` whose isotropic position
         variance is ``rel_var``; its stated sigma when given, else the current estimate (a
         factor keeps the sigma it was made with)."""
-        sigma = ev.sigma if ev.sigma else self.range_noise.sigma
+        sigma = ev.sigma * self.range_noise.stated_factor if ev.sigma else self.range_noise.sigma
         sigma_eff = math.sqrt(sigma ** 2 + rel_var)
         return RangeRecord(len(self.kf_pose) - 1, ev.anchor, np.array(rel[:2]), float(ev.range), sigma_eff,
-                           float(ev.t), ev.sigma if ev.sigma else None, None if ev.sigma else sigma)
+                           float(ev.t), ev.sigma if ev.sigma else None, None if ev.sigma else sigma,
+                           sigma if ev.sigma else None)
 
     def finish(self, t_last: float):
         yield from self.flush(force=True)
