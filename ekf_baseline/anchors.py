@@ -35,7 +35,8 @@ MAD_SCALE_SE = 1.17
 
 class AnchorLifecycle:
     def __init__(self, kf: KalmanFilter, anchors: AnchorsConfig, survey: SurveyConfig, gate: GateConfig,
-                 q_other: float, stats, sigma_floor: float, reference: str = "", on_join=None, on_remove=None):
+                 q_other: float, stats, sigma_floor: float, reference: str = "", on_join=None, on_remove=None,
+                 on_statement=None):
         self.kf = kf
         self.cfg, self.survey_cfg, self.gate_cfg = anchors, survey, gate
         self.q_other = q_other
@@ -44,6 +45,8 @@ class AnchorLifecycle:
         self.reference = reference
         self._on_join = on_join or (lambda aid: None)
         self._on_remove = on_remove or (lambda i, k: None)
+        # told (found spread / stated sigma) when a survey fit joins with stated ranges
+        self._on_statement = on_statement or (lambda factor: None)
         self.index: dict[str, int] = {}
         self.pending: dict[str, str] = {}  # anchors seen but not in the state, and why
         self._P0: dict[str, np.ndarray] = {}
@@ -119,9 +122,10 @@ class AnchorLifecycle:
         pts = data[:, :2]
         c, axes = principal_frame(pts)
         local = (pts - c) @ axes.T  # along and across the path's main axis: frame independent
-        if np.ptp(local[:, 0]) < cfg.min_baseline_m:
+        extent = float(np.ptp(local[:, 0]))
+        if extent < cfg.min_baseline_sigmas * self.sigma_floor:
             # the robot has not moved (or runs without odometry): nothing to fit
-            return f"baseline {np.ptp(local[:, 0]):.1f} m < {cfg.min_baseline_m:g} m"
+            return f"baseline {extent:.2f} m: the robot has not moved"
         if cfg.bend_sigmas > 0.0:
             # The mirror image across a straight path is told apart only by how the path
             # bends; a bend smaller than the robot's own position uncertainty may be drift,
@@ -134,25 +138,39 @@ class AnchorLifecycle:
         fit = multilaterate(pts, dist, sigma_floor=self.sigma_floor, grid=cfg.grid)
         if fit is None:
             return "no fit"
+        # Every test below is in the fit's own range sigma (its robust residual scale), so the
+        # same settings hold in a 2 m room and on a kilometre acoustic field.
+        if extent < cfg.min_baseline_sigmas * fit.sigma:
+            return (f"baseline {extent:.2f} m < survey.min_baseline_sigmas = {cfg.min_baseline_sigmas:g} x the "
+                    f"ranges' {fit.sigma:.2f} m")
         if fit.runner_up_gap < cfg.ambiguity:
             return f"ambiguous (cost gap {fit.runner_up_gap:.1f} < {cfg.ambiguity:g})"
         sd = math.sqrt(float(np.max(np.linalg.eigvalsh(fit.cov))))
-        if sd > cfg.max_sigma:
-            return f"fit too uncertain ({sd:.2f} m > {cfg.max_sigma:g} m)"
+        if sd > cfg.max_sigma_sigmas * fit.sigma:
+            return (f"fit too uncertain ({sd:.2f} m > survey.max_sigma_sigmas = {cfg.max_sigma_sigmas:g} x the "
+                    f"ranges' {fit.sigma:.2f} m)")
         stated = data[:, 3][np.isfinite(data[:, 3])]
-        if cfg.stated_sigma_z > 0.0 and len(stated) == len(data):
-            sigma = float(np.median(stated))
-            allowed = sigma * (1.0 + cfg.stated_sigma_z * MAD_SCALE_SE / math.sqrt(max(fit.inliers, 1)))
-            if fit.sigma > allowed:
-                self.stats.extra["survey_inconsistent_fits"] = self.stats.extra.get("survey_inconsistent_fits", 0) + 1
-                return (f"ranges disagree with dead reckoning: fit residual {fit.sigma:.2f} m > "
-                        f"{allowed:.2f} m allowed by the stated sigma {sigma:.2f} m")
+        if len(stated):
+            self._statement(float(np.median(stated)), fit.sigma, fit.inliers)
         self._join(aid, fit.xy, fit.cov * cfg.cov_inflation, robot_cross=True)
         self.stats.extra["anchors_surveyed"] += 1
         self._surveyed.add(aid)
         del self._buffers[aid]
         self.pending.pop(aid, None)
         return ""
+
+    def _statement(self, sigma: float, found: float, n: int) -> None:
+        """The ranges stated ``sigma``; the fit found ``found``. A statement off by more than
+        survey.stated_sigma_z standard errors is reported (stats.stated_sigma_notes); either
+        way the filter is told the factor, a prior until its own innovations say it."""
+        z = self.survey_cfg.stated_sigma_z
+        se = z * MAD_SCALE_SE / math.sqrt(max(n, 1))
+        if z > 0.0 and not sigma * (1.0 - se) <= found <= sigma * (1.0 + se):
+            notes = self.stats.extra.setdefault("stated_sigma_notes", [])
+            if len(notes) < 10:
+                kind = "optimistic" if found > sigma else "pessimistic"
+                notes.append(f"stated {sigma:.3g} m is {kind}: a survey fit's ranges spread {found:.3g} m")
+        self._on_statement(found / sigma)
 
     # ------------------------------------------------------------------ gate outcomes
     def accepted(self, aid: str) -> None:

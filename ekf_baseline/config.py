@@ -43,6 +43,9 @@ class NoiseConfig:
     range_sigma_window: int = knob(200, lo=10, hi=100000, why="innovations in the adaptive estimate")
     range_sigma_min: float = knob(0.03, lo=0.0, lo_open=True, hi=INF, hi_open=True, why="m: floor of the adaptive estimate, never an over-sure R")
     range_sigma_max: float = knob(5.0, lo=0.0, lo_open=True, hi=INF, hi_open=True, why="m: ceiling of the adaptive estimate")
+    stated_factor_max: float = knob(100.0, lo=1.0, hi=1e6, why="a stated sigma is a prior: with range_sigma_adaptive its "
+                                    "ranges' normalised innovations give the factor between their real noise and the "
+                                    "statement, kept within [1, this] (a pessimistic statement is only reported)")
 
 
 @dataclass
@@ -84,9 +87,9 @@ class SurveyConfig:
 
     min_ranges: int = knob(20, lo=4, hi=100000, why="ranges before a fit is tried")
     max_ranges: int = knob(400, lo=4, hi=100000, why="newest ranges kept per anchor")
-    min_baseline_m: float = knob(2.0, lo=0.0, hi=INF, why="m along the path's main axis before a fit: a fit over a short arc joined metres off")
+    min_baseline_sigmas: float = knob(4.0, lo=0.0, hi=INF, why="the path's extent along its main axis, in the fit's own range sigmas, before a fit joins: a fit over a short arc joined metres off")
     every: int = knob(5, lo=1, hi=100000, why="refit after this many new ranges (cost)")
-    max_sigma: float = knob(0.5, lo=0.0, lo_open=True, hi=INF, why="m: largest fit std accepted (well conditioned)")
+    max_sigma_sigmas: float = knob(1.0, lo=0.0, lo_open=True, hi=INF, why="largest fit std accepted, in the fit's own range sigmas (its geometry's dilution of precision: well conditioned)")
     ambiguity: float = knob(25.0, lo=0.0, hi=INF, why="cost gap (chi-square units) the runner-up minimum must lose by: waits out the mirror image")
     cov_inflation: float = knob(4.0, lo=1.0, hi=INF, hi_open=True, why="the fit takes the positions as exact: its covariance is inflated for their drift")
     grid: int = knob(60, lo=8, hi=1000, why="cells per side of the coarse search grid")
@@ -95,10 +98,10 @@ class SurveyConfig:
     bend_sigmas: float = knob(0.15, lo=0.0, hi=INF, why="join once the path's bend (std across its main axis) exceeds this many robot position sigmas; 0 = off")
     # The fit takes the dead-reckoned positions as exact, so its residuals are the ranges'
     # noise plus the odometry's drift over the buffer. When the ranges state their sigma, a
-    # robust residual scale far above it says the ranges and the odometry disagree: the
-    # anchor waits (pending, with the figures) instead of pulling the robot. The allowance
-    # is this many standard errors of the scale estimate (1.17 sigma / sqrt(n) for the MAD).
-    stated_sigma_z: float = knob(4.0, lo=0.0, hi=INF, why="standard errors above the stated range sigma a fit's residual scale may reach; 0 = no check")
+    # robust residual scale far from it says the statement is wrong: the anchor joins all the
+    # same, and the statement is weighed by the data's factor (noise.stated_factor_max). The
+    # allowance is this many standard errors of the scale estimate (1.17 sigma / sqrt(n)).
+    stated_sigma_z: float = knob(4.0, lo=0.0, hi=INF, why="standard errors off the stated range sigma a fit's residual scale may be before the statement is reported wrong and the fit's spread replaces it; 0 = never")
 
 
 @dataclass

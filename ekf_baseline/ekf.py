@@ -67,11 +67,21 @@ class EKF:
         self.calibration = RangeCalibrationState(self.kf, cfg.calibration)
         self.anchors = AnchorLifecycle(self.kf, cfg.anchors, cfg.survey, cfg.gate, cfg.noise.q_other, self.stats,
                                        sigma_floor=cfg.noise.range_sigma_min, reference=cfg.gauge.reference_anchor,
-                                       on_join=self.calibration.anchor_joins, on_remove=self._removed)
+                                       on_join=self.calibration.anchor_joins, on_remove=self._removed,
+                                       on_statement=self._statement_hint)
         c = cfg.consistency
         self.consistency = RangeConsistency(c.window, c.median_ratio_max, c.enabled, c.persist_windows)
         self.range_sigma = AdaptiveRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
                                               cfg.noise.range_sigma_max, cfg.noise.range_sigma_adaptive)
+        # A stated sigma is a prior: the same estimate on innovations over the statement gives
+        # the factor between the ranges' real noise and what they state (1 until it is in;
+        # survey fits give a first value, _statement_hint). Only an optimistic statement is
+        # corrected: a pessimistic one is reported (survey notes) but kept, since an EKF's
+        # linearisation already makes it over-confident (room sim: 0.039 m with the statement,
+        # 0.156 m with the data's factor of 0.5).
+        self.stated_factor = AdaptiveRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0, cfg.noise.stated_factor_max,
+                                                cfg.noise.range_sigma_adaptive)
+        self._hints: list[float] = []
         self.median = MedianPrefilter(cfg.gate.median_window, cfg.gate.median_max_age_s)
         # The last range (gated or not): its innovation, variance, NIS and whether it was used.
         self.y: float | None = None
@@ -138,6 +148,8 @@ class EKF:
     def finish(self) -> None:
         with self._lock:
             self.stats.extra["range_sigma_m"] = float(self.range_sigma.sigma)
+            if self.stated_factor.samples or self._hints:
+                self.stats.extra["stated_sigma_factor"] = float(self.stated_factor.sigma)
             self.stats.extra["anchors_in_state"] = len(self.anchors.index)
             self.stats.extra["pending"] = dict(self.anchors.pending)
             self.stats.extra["range_consistency"] = self.consistency.report()
@@ -222,11 +234,14 @@ class EKF:
             idx, H = np.array([0, 1, ia, ia + 1]), np.concatenate([d_rob, d_anc])
         else:
             idx, H = np.array([0, 1, ia, ia + 1, ic, ic + 1]), np.concatenate([d_rob, d_anc, d_cal])
-        R = (sigma if sigma else self.range_sigma.sigma) ** 2
+        R = (sigma * self.stated_factor.sigma if sigma else self.range_sigma.sigma) ** 2
         y = z - h
         S = kf.innovation_variance(idx, H, R)
         self.y, self.S, self.nis = y, S, y * y / S
-        self.range_sigma.add(y, S - R)
+        if sigma:
+            self.stated_factor.add(y / sigma, (S - R) / (sigma * sigma))
+        else:
+            self.range_sigma.add(y, S - R)
         self.consistency.add(aid, y, self.nis, act=sigma is not None or self.cfg.consistency.suspend_adaptive)
         if self.consistency.suspended(aid):
             self.accepted = False  # its ranges disagree with the state: lean on odometry
@@ -243,6 +258,15 @@ class EKF:
         if self.accepted:
             self.stats.ranges_used += 1
             self._after_update()
+
+    def _statement_hint(self, factor: float) -> None:
+        """A survey fit's spread over the ranges' stated sigma: the factor until the
+        innovations give one (their estimate replaces it after 30)."""
+        sf = self.stated_factor
+        if not sf.enabled or sf.estimated or not (math.isfinite(factor) and factor > 0.0):
+            return
+        self._hints.append(factor)
+        sf.sigma = min(max(float(np.median(self._hints)), sf.lo), sf.hi)
 
     def _removed(self, i: int, k: int) -> None:
         self.calibration.removed(i, k)
