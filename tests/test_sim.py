@@ -51,7 +51,10 @@ def test_every_scenario_is_well_formed_and_time_ordered(name):
             assert e.anchor in ids and math.isfinite(e.range) and e.range >= -6.0 * Config().sim.range_sigma
         else:
             assert math.isfinite(e.distance) and math.isfinite(e.dheading)
-    assert src.meta.start_pose == tuple(src.meta.ground_truth.trajectory.poses[0])
+    if src.cfg.start_pose_known:
+        assert src.meta.start_pose == tuple(src.meta.ground_truth.trajectory.poses[0])
+    else:  # a scenario without one (sim:room) starts as a live run does
+        assert src.meta.start_pose is None
 
 
 def test_default_scenario_is_the_seeds_setup():
@@ -223,27 +226,35 @@ def test_paths_are_drivable_and_closed(family):
     assert np.hypot(*(traj.xy[-1] - traj.xy[0])) < 0.05
 
 
-# sha256 of the event streams (event_key per line) measured before lateral slip and holonomic
-# platforms existed: with both off, the seeded streams must not change by one bit.
+# The first 2000 events of seeded streams as the simulator gave them before lateral slip,
+# holonomic platforms, stated sigmas, heavy tails and stated odometry covariances existed
+# (tests/data/pinned_sim_streams.npz: t, kind, anchor, value columns): with all of those off
+# the streams must not change. Compared to 1e-12, not by a hash of their text: numpy's
+# vectorised sin, cos and hypot may differ in the last bit between releases (2.4 did).
 PINNED_STREAMS = [
-    ("default", {}, "6fb4b22cd16f31da0e766809144b1b04f4a209db35e57a0c7b41e24aec212d1a"),
-    ("nlos", {"seed": "3", "time_jitter_s": "0.01", "burst_rate": "0.05"},
-     "385b66c5eb107a505c5829efed8088d9dbffd0282134b678d872464415830fc1"),
-    ("random", {"duration_s": "60"}, "818525b944ae2deaf3f272fb6f7d3b030a6b18984008a0bc08fddf77776c2329"),
-    ("known", {"odom_scale": "1.02"}, "406256ae3c1f6087278be856e124a77fd3544a39041c39d93107bc933b15df34"),
+    ("default", {}),
+    ("nlos", {"seed": "3", "time_jitter_s": "0.01", "burst_rate": "0.05"}),
+    ("random", {"duration_s": "60"}),
+    ("known", {"odom_scale": "1.02"}),
 ]
 
 
-@pytest.mark.parametrize("name, options, digest", PINNED_STREAMS)
-def test_existing_streams_are_bit_identical(name, options, digest):
-    import hashlib
+@pytest.mark.parametrize("name, options", PINNED_STREAMS)
+def test_existing_streams_are_unchanged(name, options):
+    from pathlib import Path
 
-    from rosam.core.events import event_key
-
-    h = hashlib.sha256()
+    pinned = np.load(Path(__file__).parent / "data" / "pinned_sim_streams.npz")[name]
+    rows = []
     for ev in open_sim(name, options, Config()):
-        h.update(event_key(ev).encode() + b"\n")
-    assert h.hexdigest() == digest
+        if len(rows) == len(pinned):
+            break
+        if isinstance(ev, RangeEvent):
+            assert ev.sigma is None
+            rows.append((ev.t, 1.0, float(ev.anchor), ev.range, 0.0, 0.0))
+        else:
+            assert ev.cov is None
+            rows.append((ev.t, 0.0, -1.0, ev.dx, ev.dy, ev.dtheta))
+    np.testing.assert_allclose(np.array(rows), pinned, rtol=1e-12, atol=1e-12)
 
 
 NOISELESS = {k: "0" for k in ("odom_dist_noise", "odom_dist_floor", "odom_heading_noise",
