@@ -11,6 +11,34 @@ from typing import Union
 
 
 @dataclass(frozen=True, slots=True)
+class Signal:
+    """How well a range was received, in the device's own terms, when the device says: for
+    NLOS weighting by the estimators, and kept in logs. Every field is optional.
+
+    ``rx_dbm`` the received (total) power, dBm (DW1000/DW3000 RX power, LinkTrack rx_rssi,
+    TREK1000 and Makerfabs RX power prints, FiRa RSSI); ``fp_dbm`` the first-path power, dBm
+    (LinkTrack fp_rssi): a first path much weaker than the total is the classic NLOS sign;
+    ``quality`` the device's own 0-100 quality factor (DWM1001 `dq`/`qf`); ``nlos`` the
+    device's own line-of-sight verdict (FiRa ``nlos``: 1 = not in line of sight).
+    """
+
+    rx_dbm: float | None = None
+    fp_dbm: float | None = None
+    quality: float | None = None
+    nlos: bool | None = None
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__slots__ if getattr(self, k) is not None}
+
+    @classmethod
+    def of(cls, rx_dbm=None, fp_dbm=None, quality=None, nlos=None) -> "Signal | None":
+        """A Signal, or None when the device gave none of it (so events stay as they were)."""
+        if rx_dbm is None and fp_dbm is None and quality is None and nlos is None:
+            return None
+        return cls(rx_dbm, fp_dbm, quality, nlos)
+
+
+@dataclass(frozen=True, slots=True)
 class RangeEvent:
     """One range from the robot to an anchor.
 
@@ -19,6 +47,7 @@ class RangeEvent:
     log gives one; estimators fall back to their configured range noise otherwise.
     ``tag`` is the id of the tag (the robot's radio) that measured it, when the device says:
     one stream can carry several tags' ranges (TREK1000, LinkTrack anchor frames).
+    ``signal`` is the signal quality the device reported with it (``Signal``), else None.
     """
 
     t: float
@@ -26,6 +55,7 @@ class RangeEvent:
     range: float
     sigma: float | None = None
     tag: str | None = None
+    signal: Signal | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +107,10 @@ def event_key(event: Event) -> str:
     """A canonical text form of an event, used to hash the stream an estimator consumed."""
     if isinstance(event, RangeEvent):
         key = f"R {event.t!r} {event.anchor} {event.range!r} {event.sigma!r}"
-        # Without a tag the key is what it always was, so stream hashes of old runs still match.
-        return key if event.tag is None else f"{key} tag={event.tag}"
+        # Without a tag or a signal the key is what it always was, so stream hashes of old
+        # runs still match.
+        if event.tag is not None:
+            key = f"{key} tag={event.tag}"
+        return key if event.signal is None else f"{key} signal={event.signal.as_dict()!r}"
     key = f"O {event.t!r} {event.dx!r} {event.dy!r} {event.dtheta!r}"
     return key if event.cov is None else f"{key} {event.cov!r}"

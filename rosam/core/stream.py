@@ -6,6 +6,8 @@ backwards or an event repeated verbatim is handled in one place whatever the sou
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from typing import Iterable, Iterator
 
@@ -37,7 +39,7 @@ def checked_events(events: Iterable[Event], problems: Problems,
             continue
         if isinstance(ev, RangeEvent) and range_sigma_problem(ev):
             problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f}")
-            ev = RangeEvent(ev.t, ev.anchor, ev.range, None, ev.tag)
+            ev = dataclasses.replace(ev, sigma=None)
             key = event_key(ev) if with_keys else None
         last_t = ev.t
         yield (ev, key) if with_keys else ev

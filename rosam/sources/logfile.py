@@ -3,9 +3,14 @@
     {"format": "rosam-log", "version": 2, "meta": {...}}
     {"type": "odom", "t": 12.3, "dx": 0.05, "dy": 0.0, "dtheta": -0.001, "cov": null}
     {"type": "range", "t": 12.31, "anchor": "0CA8", "range": 4.2, "sigma": null}
+    {"type": "range", "t": 12.41, "anchor": "0CA8", "range": 4.1, "sigma": null, "signal": {"rx_dbm": -80.5}}
 
 Version 2 odometry is the body-frame SE(2) increment with an optional 3x3 covariance (a list
 of three rows). Version 1 logs (``"distance"``, ``"dheading"``: wheel odometry) still read.
+A range the device gave signal quality for carries it as an optional ``"signal"`` object
+(rosam.core.events.Signal: ``rx_dbm``, ``fp_dbm``, ``quality``, ``nlos``); it is written only
+when present, so a log without it is byte for byte what it was, and readers that predate it
+ignore the key: the version stays 2.
 
 Floats are written with Python's shortest round-trip repr, so write -> read gives back the
 very same numbers and a run on the log gives exactly the figures of a run on the source.
@@ -25,7 +30,7 @@ from typing import Iterable, TextIO
 import numpy as np
 
 from rosam.core.errors import SourceError
-from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.events import Event, OdometryEvent, RangeEvent, Signal
 from rosam.core.source import GroundTruth, KnownAnchor, Source, SourceMeta
 from rosam.core.trajectory import Trajectory
 from rosam.core.validate import number
@@ -76,7 +81,10 @@ def meta_from_json(d: dict, where: str) -> SourceMeta:
 
 def event_to_json(ev: Event) -> dict:
     if isinstance(ev, RangeEvent):
-        return {"type": "range", "t": ev.t, "anchor": ev.anchor, "range": ev.range, "sigma": ev.sigma}
+        rec = {"type": "range", "t": ev.t, "anchor": ev.anchor, "range": ev.range, "sigma": ev.sigma}
+        if ev.signal is not None:
+            rec["signal"] = ev.signal.as_dict()
+        return rec
     cov = None if ev.cov is None else [list(row) for row in ev.cov]
     return {"type": "odom", "t": ev.t, "dx": ev.dx, "dy": ev.dy, "dtheta": ev.dtheta, "cov": cov}
 
@@ -88,7 +96,7 @@ def event_from_json(d: dict) -> Event:
     if kind == "range":
         sigma = d.get("sigma")
         return RangeEvent(number(d["t"], "t"), _anchor_id(d["anchor"]), number(d["range"], "range"),
-                          None if sigma is None else number(sigma, "sigma"))
+                          None if sigma is None else number(sigma, "sigma"), signal=_signal(d.get("signal")))
     if kind == "odom":
         if "distance" in d:  # version 1: wheel odometry
             return OdometryEvent.unicycle(number(d["t"], "t"), number(d["distance"], "distance"),
@@ -101,6 +109,18 @@ def event_from_json(d: dict) -> Event:
         return OdometryEvent(number(d["t"], "t"), number(d["dx"], "dx"), number(d["dy"], "dy"),
                              number(d["dtheta"], "dtheta"), cov)
     raise ValueError(f"unknown event type {kind!r}")
+
+
+def _signal(d) -> Signal | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict) or set(d) - {"rx_dbm", "fp_dbm", "quality", "nlos"}:
+        raise ValueError(f"range signal must be an object of rx_dbm, fp_dbm, quality, nlos; got {d!r}")
+    nlos = d.get("nlos")
+    if nlos is not None and not isinstance(nlos, bool):
+        raise ValueError(f"signal nlos must be true or false, got {nlos!r}")
+    return Signal.of(*(None if d.get(k) is None else number(d[k], k) for k in ("rx_dbm", "fp_dbm", "quality")),
+                     nlos)
 
 
 def _anchor_id(v) -> str:
@@ -129,7 +149,8 @@ def write_log(source: Source, out: TextIO, events: Iterable[Event] | None = None
 
 
 def _finite(rec: dict) -> bool:
-    vals = list(rec.values()) + [v for row in (rec.get("cov") or []) for v in row]
+    vals = (list(rec.values()) + [v for row in (rec.get("cov") or []) for v in row]
+            + list((rec.get("signal") or {}).values()))
     return not any(isinstance(v, float) and not math.isfinite(v) for v in vals)
 
 
