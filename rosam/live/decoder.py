@@ -103,7 +103,9 @@ class StreamDecoder:
     def finish(self) -> list[Event]:
         """The stream ended: what the UWB parser still held (ranges waiting for a tag height)."""
         parser = self.parsers[UWB]
-        return self._noted(parser, self.tags.keep(parser.finish()))
+        events = self.tags.keep(parser.finish())
+        self.silence.ranges += sum(isinstance(e, RangeEvent) for e in events)  # held ones count too
+        return self._noted(parser, events)
 
     def _noted(self, parser, events: list[Event]) -> list[Event]:
         if self.anchors_at_start is None and any(isinstance(e, RangeEvent) for e in events):

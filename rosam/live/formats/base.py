@@ -4,6 +4,11 @@ A parser is fed raw chunks as they arrive (``feed(data, t)``) and keeps the part
 between chunks. Every event is stamped ``t``, the arrival time of the chunk that completed
 its line (the devices send no usable timestamp; see rosam.live.clock). Unknown and broken
 lines go to ``problems`` (a shared ``rosam.core.source.Problems``) and are skipped.
+
+What is counted is one of two things, and format sniffing (rosam.live.formats.sniff) tells
+them apart: ``bad`` records (broken lines, bad checksums, garbage: evidence that these bytes
+are not this format, or are damaged) and ``note``s (a frame that carries no range, a range
+used unprojected, a near range clamped: true facts about good records of this format).
 """
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ from rosam.live.config import LiveConfig
 # prompt, which shares a line with the first output line after a command.
 _ANSI = re.compile(rb"\x1b(?:\[[0-?]*[ -/]*[@-~]|\][^\x07\x1b]*(?:\x07|\x1b\\)?|[@-Z\\-_])")
 _PROMPT = re.compile(rb"^(?:\s*dwm>\s*)+")
+_EOL = re.compile(rb"[\r\n]")
 
 
 def strip_terminal(raw: bytes) -> bytes:
@@ -39,6 +45,7 @@ class Parser:
         self.known_anchors: dict[str, KnownAnchor] = {}  # positions the device announced
         self.records_ok = 0
         self.range_records = 0  # records that carried ranges: what format sniffing counts
+        self.bad_records = 0  # broken records, bad checksums, garbage runs: what counts against it
         self._buf = bytearray()
 
     def reset(self) -> None:
@@ -52,31 +59,45 @@ class Parser:
         """The stream ended: events the parser still holds (none for most formats)."""
         return []
 
+    def bad(self, kind: str, message: str) -> None:
+        """A broken or damaged record: counted, and evidence against this format when sniffing."""
+        self.bad_records += 1
+        self.problems.add(kind, message)
+
+    def note(self, kind: str, message: str) -> None:
+        """A fact about a good record (no ranges in it, a range passed unprojected ...): counted
+        so it is never silent, but no evidence against the format."""
+        self.problems.add(kind, message)
+
     def _safe(self, fn, arg, t: float) -> list[Event]:
         # Belt and braces: a parser bug on some odd input is a counted broken record, not a crash.
         try:
             return fn(arg, t)
         except Exception as e:  # noqa: BLE001 - the promise is "never raises"
-            self.problems.add(f"{self.name}: broken line", f"{self.name}: could not parse {bytes(arg)[:60]!r}: {e}")
+            self.bad(f"{self.name}: broken line", f"{self.name}: could not parse {bytes(arg)[:60]!r}: {e}")
             return []
 
 
 class LineParser(Parser):
-    """Text devices: one record per line, '\\n' or '\\r\\n' terminated."""
+    """Text devices: one record per line, ended by '\\n', '\\r\\n' or '\\r' alone (some terminal
+    programs and Windows tools save CR-only line ends; the blank "line" between a CR and its LF
+    is nothing)."""
 
     def feed(self, data: bytes, t: float) -> list[Event]:
         self._buf += data
         out: list[Event] = []
+        start = 0
         while True:
-            i = self._buf.find(b"\n")
-            if i < 0:
+            m = _EOL.search(self._buf, start)
+            if m is None:
                 break
-            raw = bytes(self._buf[:i])
-            del self._buf[: i + 1]
+            raw = bytes(self._buf[start:m.start()])
+            start = m.end()
             out += self._safe(self._line, raw, t)
+        del self._buf[:start]
         if len(self._buf) > self.config.max_line_bytes:
-            self.problems.add(f"{self.name}: overlong line",
-                              f"{self.name}: dropped {len(self._buf)} bytes without a line end")
+            self.bad(f"{self.name}: overlong line",
+                     f"{self.name}: dropped {len(self._buf)} bytes without a line end")
             self._buf.clear()
         return out
 
@@ -104,7 +125,7 @@ class LineParser(Parser):
         self.problems.add(f"{self.name}: unknown line", f"{self.name}: ignored line {str(line)[:80]!r}")
 
     def broken(self, line, why: str) -> None:
-        self.problems.add(f"{self.name}: broken line", f"{self.name}: {why}: {str(line)[:80]!r}")
+        self.bad(f"{self.name}: broken line", f"{self.name}: {why}: {str(line)[:80]!r}")
 
     def range_value(self, line, text: str) -> float | None:
         """The range in ``text`` (m), or None with the line counted as broken."""

@@ -130,8 +130,8 @@ class Dwm1001Parser(LineParser):
             return None
 
     def _bad_group(self, line: str) -> None:
-        self.problems.add("dwm1001: broken anchor group",
-                          f"dwm1001: skipped a corrupted anchor group, kept the rest: {line[:80]!r}")
+        self.bad("dwm1001: broken anchor group",
+                 f"dwm1001: skipped a corrupted anchor group, kept the rest: {line[:80]!r}")
 
     # -- from groups to range events
 
@@ -142,8 +142,8 @@ class Dwm1001Parser(LineParser):
         seen, known, fresh = set(), [], []
         for aid, x, y, z, r in groups:
             if aid in seen:  # a garbled line can repeat a group; the first intact one counts
-                self.problems.add("dwm1001: repeated anchor group",
-                                  f"dwm1001: a second group for anchor {aid} in one line was left out")
+                self.bad("dwm1001: repeated anchor group",
+                         f"dwm1001: a second group for anchor {aid} in one line was left out")
                 continue
             seen.add(aid)
             unset = (x, y, z) == (0.0, 0.0, 0.0)  # what an anchor whose position was never set says
@@ -169,13 +169,13 @@ class Dwm1001Parser(LineParser):
             return None
         if az is None or tag_z is None:
             why = "anchor position not set" if az is None else "tag height unknown"
-            self.problems.add("dwm1001: range not projected",
-                              f"dwm1001: range to {aid} used as measured (3-D): {why}")
+            self.note("dwm1001: range not projected",
+                      f"dwm1001: range to {aid} used as measured (3-D): {why}")
             return RangeEvent(t, aid, r)
         dz = az - tag_z
         if r * r < dz * dz:
-            self.problems.add("dwm1001: range below height difference",
-                              f"dwm1001: range {r} m to {aid} is shorter than the height difference {dz:.2f} m")
+            self.note("dwm1001: range below height difference",
+                      f"dwm1001: range {r} m to {aid} is shorter than the height difference {dz:.2f} m")
             return None
         return RangeEvent(t, aid, math.sqrt(r * r - dz * dz))
 

@@ -54,7 +54,7 @@ class Dwm1001TlvParser(Dwm1001Parser):
         if len(b) < 3:
             return None
         if b[2] != 0:
-            self.problems.add("dwm1001-tlv: error response", f"dwm1001-tlv: the module answered error {b[2]}")
+            self.note("dwm1001-tlv: error response", f"dwm1001-tlv: the module answered error {b[2]}")
             return 3  # a status alone: nothing follows an error
         at = 3
         if len(b) < at + 2:
@@ -95,8 +95,8 @@ class Dwm1001TlvParser(Dwm1001Parser):
                 addr, dist, _dq, x, y, z, _q = struct.unpack_from("<HIBiiiB", resp, o)
                 groups.append((f"{addr:04X}", x / 1000.0, y / 1000.0, z / 1000.0, dist / 1000.0))
         else:  # an anchor node's distances are to tags: not the robot's ranges to anchors
-            self.problems.add("dwm1001-tlv: anchor node response",
-                              "dwm1001-tlv: skipped distances reported by an anchor node (poll the tag)")
+            self.note("dwm1001-tlv: anchor node response",
+                      "dwm1001-tlv: skipped distances reported by an anchor node (poll the tag)")
             return []
         return self._ranges(groups, pos, t)
 

@@ -42,7 +42,7 @@ class MakerfabsParser(LineParser):
             self.broken(line, "range is not a number")
             return None
         if r < 0:
-            self.problems.add("makerfabs: negative range clamped to 0",
+            self.note("makerfabs: negative range clamped to 0",
                               f"makerfabs: range {r} m to {anchor} (closer than the antenna delay) taken as 0")
             r = 0.0
         return [RangeEvent(t, anchor, r)]

@@ -16,7 +16,8 @@ all little-endian, distances int24 in mm unless said:
 
 Every frame but Anchor_Frame0 ends in a checksum (sum of the other bytes mod 256). Framing
 resynchronises on the next 0x55 after a bad frame; skipped bytes are counted once per run of
-garbage, whatever the chunking. A distance of 0 means "no range". Anchor ids are the anchor
+garbage, whatever the chunking, and a bad frame once: the headers its own bytes happen to
+contain while resynchronising are not more bad frames. A distance of 0 means "no range". Anchor ids are the anchor
 index or node id ("0".."7"); the measuring tag's id goes into the event's ``tag``.
 """
 from __future__ import annotations
@@ -52,6 +53,8 @@ class NlinkParser(Parser):
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
         self._skipped = 0
+        self._inside_bad = 0  # bytes of the last bad frame not yet skipped: resync candidates
+        self._run_had_bad_frame = False  # the garbage run began with a counted bad frame
 
     def feed(self, data: bytes, t: float):
         self._buf += data
@@ -70,10 +73,13 @@ class NlinkParser(Parser):
                 continue
             frame = bytes(self._buf[:n])
             if not self._intact(frame):
-                self.problems.add("nlink: bad checksum", "nlink: dropped a frame with a bad checksum")
+                if self._inside_bad <= 0:
+                    self.bad("nlink: bad checksum", "nlink: dropped a frame with a bad checksum")
+                    self._inside_bad, self._run_had_bad_frame = n, True
                 self._skip(1)  # resync: the next header may start inside this "frame"
                 continue
             del self._buf[:n]
+            self._inside_bad = 0
             self._report_skipped()
             self.records_ok += 1
             events = self._safe(self._frame, frame, t)
@@ -115,12 +121,16 @@ class NlinkParser(Parser):
     def _skip(self, n: int) -> None:
         if n > 0:
             self._skipped += n
+            self._inside_bad -= n
             del self._buf[:n]
 
     def _report_skipped(self) -> None:
         if self._skipped:
-            self.problems.add("nlink: garbage bytes", f"nlink: skipped {self._skipped} bytes before a frame header")
+            # The bytes of a bad frame already counted are not a second piece of evidence.
+            count = self.note if self._run_had_bad_frame else self.bad
+            count("nlink: garbage bytes", f"nlink: skipped {self._skipped} bytes before a frame header")
             self._skipped = 0
+        self._run_had_bad_frame = False
 
     def finish(self):
         self._skip(len(self._buf))  # a partial frame at the end of a capture
@@ -129,7 +139,8 @@ class NlinkParser(Parser):
 
     def reset(self) -> None:
         super().reset()
-        self._skipped = 0
+        self._skipped = self._inside_bad = 0
+        self._run_had_bad_frame = False
 
     def _frame(self, frame: bytes, t: float):
         mark = frame[1]
@@ -141,7 +152,7 @@ class NlinkParser(Parser):
             return self._node_frame(frame, t, *NODE_FRAMES[mark])
         if mark == NODE_FRAME4:
             return self._node_frame4(frame, t)
-        self.problems.add("nlink: frame without ranges", f"nlink: skipped a frame of function mark 0x{mark:02x}")
+        self.note("nlink: frame without ranges", f"nlink: skipped a frame of function mark 0x{mark:02x}")
         return []
 
     @staticmethod

@@ -25,14 +25,15 @@ def candidates() -> list[str]:
 
 def score(fmt: str, chunks, config) -> tuple[int, int]:
     """(range records - bad records, range records) of ``fmt`` on ``chunks``, quietly. Lines a
-    format does not know (banners, prompts, echoed commands) are no evidence against it;
-    broken records of its own shape, bad checksums and garbage are."""
+    format does not know (banners, prompts, echoed commands) are no evidence against it, nor
+    are its notices (a frame without ranges, a range passed unprojected, a near range
+    clamped: facts about good records); broken records of its own shape, bad checksums and
+    garbage are (``Parser.bad``)."""
     from . import make_parser
     p = make_parser(fmt, config)
     for t, data in chunks:
         p.feed(data, t)
-    bad = sum(n for kind, n in p.problems.counts.items() if not kind.endswith("unknown line"))
-    return p.range_records - bad, p.range_records
+    return p.range_records - p.bad_records, p.range_records
 
 
 def best_format(chunks, config, final: bool = False) -> str | None:

@@ -1,0 +1,120 @@
+"""Issue 24: what a second set of real captures broke, each on a fixture built from the same
+pattern (the bytes are made here, in the shapes the modules print; tests/fixtures/README.md
+says where each shape comes from), and the formats added with it."""
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rosam.core.events import RangeEvent, Signal
+from rosam.live.config import LiveConfig
+from rosam.live.formats import make_parser
+from rosam.live.formats.sniff import best_format
+
+FIX = Path(__file__).parent / "fixtures"
+
+
+def _open(path: Path, **options):
+    from rosam.config import load_config
+    from rosam.replay import open_capture
+    src = open_capture(str(path), {k: str(v) for k, v in options.items()}, load_config())
+    return src, [e for e in src if isinstance(e, RangeEvent)]
+
+
+def _export(capture: Path, out: Path, spec_suffix: str = ""):
+    return subprocess.run([sys.executable, "-m", "rosam", "export", f"capture:{capture}{spec_suffix}",
+                           "--out", str(out)], capture_output=True, text=True, timeout=120)
+
+
+def _vendor_frames() -> dict[str, bytes]:
+    from tests.test_parsers_devices import frames
+    return frames()
+
+
+def _nlink_frame(mark: int, body: bytes) -> bytes:
+    """A length-prefixed NLink frame (header, mark, uint16 length, body, sum checksum)."""
+    n = 4 + len(body) + 1
+    f = bytes([0x55, mark]) + struct.pack("<H", n) + body
+    return f + bytes([sum(f) & 0xFF])
+
+
+# -- defect 1: short DWM1001 captures whose ranges wait for a tag height
+
+UNSET = b"DIST,2,AN0,1151,0.00,0.00,0.00,3.21,AN1,0CA8,0.00,0.00,0.00,4.56\r\n"  # anchors with no position
+NO_HEIGHT = b"DIST,2,AN0,1151,5.00,8.00,2.25,6.44,AN1,0CA8,0.00,8.00,2.25,6.50\r\n"  # 2 anchors: no height fit
+ODD_LAYOUT = b"DIST, 2, AN0, 11a1, 5.00, 8.00, 2.25, 6.44, AN1, 0ca8, 0.00, 8.00, 2.25, 6.50,\r\n"
+
+
+@pytest.mark.parametrize("line,n", [(UNSET, 1), (UNSET, 3), (NO_HEIGHT, 1), (NO_HEIGHT, 2), (ODD_LAYOUT, 1)])
+def test_short_dwm1001_captures_give_every_range(tmp_path, line, n):
+    cap = tmp_path / "short.log"
+    cap.write_bytes(b"dwm> lec\r\n" + line * n)
+    src, ranges = _open(cap)
+    assert src.device_format == "dwm1001" and len(ranges) == 2 * n
+    assert src.problems.counts["dwm1001: range not projected"] == 2 * n  # said, not silent
+    r = _export(cap, tmp_path / "log.jsonl")
+    assert r.returncode == 0, r.stderr
+    assert "no range read" not in r.stderr
+
+
+def test_a_long_capture_of_held_ranges_is_detected_and_read_whole(tmp_path):
+    cap = tmp_path / "long.log"
+    cap.write_bytes(NO_HEIGHT * 1000)  # 66 kB, 2000 ranges, the height never known
+    assert len(cap.read_bytes()) > 65536
+    src, ranges = _open(cap)
+    assert src.device_format == "dwm1001" and len(ranges) == 2000
+    _, given = _open(cap, format="dwm1001", tag_height=1)
+    assert len(given) == 2000
+
+
+# -- defect 2: notices are not errors when the format is sniffed
+
+def test_linktrack_mixing_node_frames_without_ranges_is_detected(tmp_path):
+    f = _vendor_frames()
+    node0 = _nlink_frame(0x02, bytes([2, 1, 0, 0, 0, 0, 0]))  # role, id, reserved, no nodes
+    node1 = _nlink_frame(0x03, bytes([2, 1]) + bytes(40))  # a position frame: no tag-anchor ranges
+    stream = (f["Tag_Frame0"] + node0 + node1 + f["Node_Frame2"]) * 2
+    assert best_format([(0.0, stream)], LiveConfig(), final=True) == "nlink"
+    cap = tmp_path / "mixed.bin"
+    cap.write_bytes(stream)
+    src, ranges = _open(cap)
+    assert src.device_format == "nlink" and len(ranges) == 16
+    assert src.problems.counts["nlink: frame without ranges"] == 4
+
+
+def test_linktrack_with_one_bad_checksum_is_detected(tmp_path):
+    f = _vendor_frames()["Tag_Frame0"]
+    bad = bytearray(f)
+    bad[30] ^= 0x5A
+    cap = tmp_path / "one_bad.bin"
+    cap.write_bytes(f + bytes(bad) + f)
+    src, ranges = _open(cap)
+    assert src.device_format == "nlink" and len(ranges) == 8
+    assert src.problems.counts["nlink: bad checksum"] == 1
+
+
+def test_clamped_near_ranges_do_not_count_against_the_format():
+    lines = b"from: 1786\t Range: -0.05 m\t RX power: -70.10 dBm\r\n" * 3
+    assert best_format([(0.0, lines)], LiveConfig(), final=True) == "makerfabs"
+
+
+# -- defect 3: lines ended by CR alone
+
+def test_cr_only_line_ends_are_lines(tmp_path):
+    text = (FIX / "dwm1001_minicom_lec.log").read_bytes().replace(b"\r\n", b"\r")
+    assert b"\n" not in text
+    cap = tmp_path / "cr.log"
+    cap.write_bytes(text)
+    src, ranges = _open(cap)
+    _, crlf = _open(FIX / "dwm1001_minicom_lec.log")
+    assert src.device_format == "dwm1001" and [(e.anchor, e.range) for e in ranges] == [
+        (e.anchor, e.range) for e in crlf]
+    trek = b"mc 0f 00000663 000005a3 00000512 000004cb 095f c1 00024c24 a0:0\r" * 3
+    p = make_parser("trek1000")
+    assert len(p.feed(trek[:40], 0.0) + p.feed(trek[40:], 1.0)) == 12
