@@ -7,7 +7,7 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.events import OdometryEvent, RangeEvent, Signal
 from rosam.live.config import LiveConfig
 from rosam.live.formats import FORMATS, make_odometry_parser, make_parser
 from rosam.live.formats import csv as csv_fmt, dwm1001, dwm1001_tlv, makerfabs, nlink, trek1000
@@ -84,7 +84,7 @@ def test_trek1000_mask_and_hex_millimetres():
 def test_makerfabs_range_lines_other_lines_ignored():
     p = make_parser("makerfabs")
     ev = p.feed(b"device added -> short:1786\r\n" + MAKER_LINE + b"from: 17\t Range: nan m\r\n", 1.0)
-    assert ev == [RangeEvent(1.0, "1786", 1.23)]
+    assert ev == [RangeEvent(1.0, "1786", 1.23, signal=Signal(rx_dbm=-80.5))]
     assert p.problems.counts["makerfabs: broken line"] == 1
     assert "makerfabs: unknown line" not in p.problems.counts
 

@@ -118,3 +118,24 @@ def test_cr_only_line_ends_are_lines(tmp_path):
     trek = b"mc 0f 00000663 000005a3 00000512 000004cb 095f c1 00024c24 a0:0\r" * 3
     p = make_parser("trek1000")
     assert len(p.feed(trek[:40], 0.0) + p.feed(trek[40:], 1.0)) == 12
+
+
+# -- defect 5: a negative range is a near range only within the antenna delay
+
+def test_dw1000ranging_far_negative_ranges_are_dropped_and_counted():
+    p = make_parser("makerfabs")
+    ev = p.feed(b"from: 1786\t Range: -95.30 m\t RX power: -93.22 dBm\r\n"
+                b"from: 1786\t Range: -106.99 m\t RX power: -94.01 dBm\r\n"
+                b"from: 1786\t Range: -27.71 m\t RX power: -92.50 dBm\r\n"
+                b"from: 1786\t Range: -0.07 m\t RX power: -70.10 dBm\r\n", 1.0)
+    assert [(e.anchor, e.range) for e in ev] == [("1786", 0.0)]
+    assert p.problems.counts["makerfabs: negative range dropped"] == 3
+    assert p.problems.counts["makerfabs: negative range clamped to 0"] == 1
+
+
+def test_dwm1001_near_negative_is_clamped_far_negative_dropped():
+    p = make_parser("dwm1001", LiveConfig(tag_height=2.25))
+    ev = p.feed(b"DIST,2,AN0,1151,5.00,8.00,2.25,-0.12,AN1,0CA8,0.00,8.00,2.25,-5.00\r\n", 1.0)
+    assert [(e.anchor, e.range) for e in ev] == [("1151", 0.0)]
+    assert p.problems.counts["dwm1001: negative range dropped"] == 1
+    assert p.problems.counts["dwm1001: negative range clamped to 0"] == 1

@@ -21,23 +21,41 @@ from rosam.live.config import LiveConfig
 
 
 # What a terminal program (minicom, screen, PuTTY logs) or the device's own shell puts around
-# the lines: ANSI escape sequences (colours, cursor moves, "erase line") and the DWM1001 shell
-# prompt, which shares a line with the first output line after a command.
+# the lines: ANSI escape sequences (colours, cursor moves, "erase line"), the DWM1001 shell
+# prompt, which shares a line with the first output line after a command, and the Arduino IDE
+# serial monitor's "Show timestamp" prefix (``14:02:31.518 -> ``, the host's clock: not used).
 _ANSI = re.compile(rb"\x1b(?:\[[0-?]*[ -/]*[@-~]|\][^\x07\x1b]*(?:\x07|\x1b\\)?|[@-Z\\-_])")
 _PROMPT = re.compile(rb"^(?:\s*dwm>\s*)+")
+_ARDUINO_STAMP = re.compile(rb"^\d{2}:\d{2}:\d{2}\.\d{3} -> ?")
 _EOL = re.compile(rb"[\r\n]")
+
+# A two-way-ranging module's range is the time of flight less both antennas' delays. With the
+# delay calibrated for another board, or left at its default, a tag beside an anchor reads a
+# little below zero: one DW1000/DW3000 time unit is 15.65 ps, 4.7 mm of range, and a delay
+# off by some tens to a hundred units (the spread of calibrated values between boards) is a
+# few tens of centimetres. A negative range within this margin is a near range, taken as 0
+# and counted; below it the exchange measured no distance (a corrupt or mismatched exchange:
+# DW1000Ranging prints -95 m then) and the range is dropped, counted.
+NEAR_RANGE_MARGIN_M = 0.5
+
+# The longest range each radio is stated to reach (line of sight): a range beyond its
+# device's span is a misread field, not a distance, and is dropped, counted as a bad record.
+DW1000_SPAN_M = 290.0  # Decawave DW1000: "communication range up to 290 m" (DWM1001, TREK1000, DW1000 boards)
+DW3000_SPAN_M = 500.0  # DW3000 with a PA, Makerfabs MaUWB: "max range 500M"; no kit of the chip states more
+LINKTRACK_SPAN_M = 500.0  # Nooploop LinkTrack family, the longest range its modules are sold for
 
 
 def strip_terminal(raw: bytes) -> bytes:
     """A line without escape sequences, shell prompts and stray control characters."""
     raw = _ANSI.sub(b"", raw)
     raw = bytes(b for b in raw if b >= 0x20 or b == 0x09)
-    return _PROMPT.sub(b"", raw)
+    return _PROMPT.sub(b"", _ARDUINO_STAMP.sub(b"", raw))
 
 
 class Parser:
     name = "?"
     binary = False  # binary formats are recorded as base64, text ones as text
+    max_range_m = DW1000_SPAN_M  # the device's stated span (above); each format sets its own
 
     def __init__(self, config: LiveConfig | None = None, problems: Problems | None = None):
         self.config = config or LiveConfig()
@@ -69,13 +87,40 @@ class Parser:
         so it is never silent, but no evidence against the format."""
         self.problems.add(kind, message)
 
+    def near_range(self, r: float, anchor: str) -> float | None:
+        """``r`` if it is not negative; 0 for a near range (within ``NEAR_RANGE_MARGIN_M``
+        below 0); None, counted, for one below that."""
+        if r >= 0:
+            return r
+        if r >= -NEAR_RANGE_MARGIN_M:
+            self.note(f"{self.name}: negative range clamped to 0",
+                      f"{self.name}: range {r} m to {anchor} (closer than the antenna delay) taken as 0")
+            return 0.0
+        self.note(f"{self.name}: negative range dropped",
+                  f"{self.name}: range {r} m to {anchor} is below -{NEAR_RANGE_MARGIN_M} m "
+                  f"(the antenna delay's margin): not a distance, dropped")
+        return None
+
     def _safe(self, fn, arg, t: float) -> list[Event]:
         # Belt and braces: a parser bug on some odd input is a counted broken record, not a crash.
         try:
-            return fn(arg, t)
+            return self.in_span(fn(arg, t))
         except Exception as e:  # noqa: BLE001 - the promise is "never raises"
             self.bad(f"{self.name}: broken line", f"{self.name}: could not parse {bytes(arg)[:60]!r}: {e}")
             return []
+
+    def in_span(self, events: list[Event]) -> list[Event]:
+        """``events`` without ranges beyond the device's span (each counted): the one check
+        every record passes, so no format hands on a range its device cannot measure."""
+        out = []
+        for e in events:
+            r = getattr(e, "range", None)
+            if r is not None and not (0.0 <= r <= self.max_range_m):
+                self.bad(f"{self.name}: range beyond the device's span",
+                         f"{self.name}: dropped range {r!r} m to {e.anchor}: outside 0..{self.max_range_m:g} m")
+                continue
+            out.append(e)
+        return out
 
 
 class LineParser(Parser):

@@ -7,13 +7,16 @@ import re
 
 from rosam.core.events import RangeEvent
 
-from .base import LineParser, finite_float
+from .base import DW3000_SPAN_M, LineParser, finite_float
 
 _ID = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
 
 
 class CsvParser(LineParser):
     name = "csv"
+    # No device is named: the seed's driver and ESP32 examples print what their radio (a
+    # DW1000 or DW3000) measured, so the longer of the two spans bounds them.
+    max_range_m = DW3000_SPAN_M
 
     def parse_line(self, line: str, t: float):
         parts = [p.strip() for p in line.split(",")]

@@ -164,8 +164,8 @@ class Dwm1001Parser(LineParser):
         return [e for e in out if e is not None]
 
     def _project(self, t, aid, r, az, tag_z):
-        if r < 0:
-            self.problems.add("dwm1001: negative range", f"dwm1001: dropped range {r} m to {aid}")
+        r = self.near_range(r, aid)  # within the antenna delay's margin: 0; below it: dropped
+        if r is None:
             return None
         if az is None or tag_z is None:
             why = "anchor position not set" if az is None else "tag height unknown"
@@ -180,7 +180,7 @@ class Dwm1001Parser(LineParser):
         return RangeEvent(t, aid, math.sqrt(r * r - dz * dz))
 
     def finish(self):
-        return self._release([], force=True)
+        return self.in_span(self._release([], force=True))
 
     def _announce(self, aid: str, x: float, y: float) -> None:
         if aid not in self.known_anchors:

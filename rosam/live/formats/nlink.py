@@ -26,7 +26,7 @@ import struct
 
 from rosam.core.events import RangeEvent
 
-from .base import Parser
+from .base import LINKTRACK_SPAN_M, Parser
 
 FRAME_LEN = 128  # Tag_Frame0
 HEADER = b"\x55\x01"
@@ -49,6 +49,7 @@ def _int24(b: bytes, i: int) -> int:
 class NlinkParser(Parser):
     name = "nlink"
     binary = True
+    max_range_m = LINKTRACK_SPAN_M
 
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
