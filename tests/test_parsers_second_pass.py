@@ -139,3 +139,20 @@ def test_dwm1001_near_negative_is_clamped_far_negative_dropped():
     assert [(e.anchor, e.range) for e in ev] == [("1151", 0.0)]
     assert p.problems.counts["dwm1001: negative range dropped"] == 1
     assert p.problems.counts["dwm1001: negative range clamped to 0"] == 1
+
+
+# -- defect 6: the TREK1000 build with RX power and 8 anchors
+
+TREK8_RXP = (b"mc ff 000003e8 000007d0 00000bb8 00000fa0 00001388 00001770 00001b58 00001f40 0a5c 1f 00024c24 a0:0"
+             b" -81.25 -79.50 -80.00 -82.75 -78.25 -83.00 -80.50 -81.00\r\n")
+
+
+def test_trek1000_8_anchor_build_with_rx_power_per_anchor():
+    p = make_parser("trek1000")
+    ev = p.feed(TREK8_RXP * 2, 1.0)
+    assert [(e.anchor, e.range) for e in ev[:8]] == [(str(i), float(i + 1)) for i in range(8)]
+    assert [e.signal.rx_dbm for e in ev[:8]] == [-81.25, -79.5, -80.0, -82.75, -78.25, -83.0, -80.5, -81.0]
+    assert not p.problems
+    one = make_parser("trek1000").feed(TREK8_RXP.replace(b" -79.50 -80.00 -82.75 -78.25 -83.00 -80.50 -81.00", b"dBm"), 1.0)
+    assert len(one) == 8 and {e.signal.rx_dbm for e in one} == {-81.25}  # one figure for the report
+    assert best_format([(0.0, TREK8_RXP * 3)], LiveConfig(), final=True) == "trek1000"

@@ -6,27 +6,29 @@ MID MASK RANGE0..RANGE3 NRANGES RSEQ DEBUG aT:A (TREK1000 User Manual, 8.1.1 "Ra
 Format"): mask (hex, bit i = range i valid), the ranges in millimetres as 32-bit hex, the
 number of ranges (hex), a sequence number, a debug word, then the reporter (`a` anchor, `t`
 tag), the tag number and the anchor number. Builds differ around that core, and each is read:
-a 1-digit debug field, 8 ranges (the 8-anchor build, mask up to ff) and a trailing RX-power
-field. Anchors are the range indices ("0".."7"); the tag number goes into the event's ``tag``,
-so several tags on one stream stay apart. `ma` (anchor-anchor) and `mr` (raw, not
+a 1-digit debug field, 8 ranges (the 8-anchor build, mask up to ff) and RX power after the
+reporter: one figure for the report (kept on each of its ranges) or one per range (each kept
+on its own), in dBm, with or without the unit. Anchors are the range indices ("0".."7"); the
+tag number goes into the event's ``tag``, so several tags on one stream stay apart. `ma` (anchor-anchor) and `mr` (raw, not
 bias-corrected) lines are ignored, not errors.
 """
 from __future__ import annotations
 
 import re
 
-from rosam.core.events import RangeEvent
+from rosam.core.events import RangeEvent, Signal
 
-from .base import LineParser
+from .base import DW1000_SPAN_M, LineParser
 
 _HEX8 = re.compile(r"^[0-9a-fA-F]{8}$")
 _WHO = re.compile(r"^([at])(\d+):(\d+)$")
 _TAIL = re.compile(r"^[0-9a-fA-F]{4}$"), re.compile(r"^[0-9a-fA-F]{2}$"), re.compile(r"^[0-9a-fA-F]{1,8}$")
-_RX_POWER = re.compile(r"^-?\d+(?:\.\d+)?$")
+_RX_POWER = re.compile(r"^(-?\d+(?:\.\d+)?)(?:dBm)?$")
 
 
 class Trek1000Parser(LineParser):
     name = "trek1000"
+    max_range_m = DW1000_SPAN_M
 
     def parse_line(self, line: str, t: float):
         if line.startswith(("ma ", "mr ")):
@@ -39,11 +41,12 @@ class Trek1000Parser(LineParser):
         if parsed is None:
             self.broken(line, "malformed mc line")
             return None
-        mask, mm, tag = parsed
+        mask, mm, tag, rx = parsed
         events = []
         for i, v in enumerate(mm):
             if mask >> i & 1 and v < 0x80000000:  # a negative int32 is the device's own error value
-                events.append(RangeEvent(t, str(i), v / 1000.0, tag=tag))
+                power = rx[0] if len(rx) == 1 else rx[i] if rx else None
+                events.append(RangeEvent(t, str(i), v / 1000.0, tag=tag, signal=Signal.of(rx_dbm=power)))
         return events
 
     @staticmethod
@@ -59,10 +62,13 @@ class Trek1000Parser(LineParser):
         if len(rest) < 4 or not all(p.match(v) for p, v in zip(_TAIL, rest[:3])):
             return None
         whos = [m for m in map(_WHO.match, rest[3:]) if m]
-        others = [v for v in rest[3:] if not _WHO.match(v)]
-        if len(whos) != 1 or len(others) > 1 or not all(_RX_POWER.match(v) for v in others):
-            return None  # exactly one reporter field; at most one RX power beside it
-        return int(f[1], 16), [int(v, 16) for v in f[2:2 + n]], whos[0].group(2)
+        # RX powers, a unit written apart ("-81.25 dBm") joined to its figure
+        others = " ".join(v for v in rest[3:] if not _WHO.match(v)).replace(" dBm", "dBm").split()
+        powers = [_RX_POWER.match(v) for v in others]
+        if len(whos) != 1 or len(others) not in (0, 1, n) or not all(powers):
+            return None  # exactly one reporter field; no RX power, one, or one per range
+        rx = [float(m.group(1)) for m in powers]
+        return int(f[1], 16), [int(v, 16) for v in f[2:2 + n]], whos[0].group(2), rx
 
 
 def encode(t: float, ranges: dict[str, float], seq: int = 0, **_) -> bytes:
