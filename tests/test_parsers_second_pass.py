@@ -156,3 +156,52 @@ def test_trek1000_8_anchor_build_with_rx_power_per_anchor():
     one = make_parser("trek1000").feed(TREK8_RXP.replace(b" -79.50 -80.00 -82.75 -78.25 -83.00 -80.50 -81.00", b"dBm"), 1.0)
     assert len(one) == 8 and {e.signal.rx_dbm for e in one} == {-81.25}  # one figure for the report
     assert best_format([(0.0, TREK8_RXP * 3)], LiveConfig(), final=True) == "trek1000"
+
+
+# -- defect 4: an NLink frame whose layout is not today's is refused, not misread
+
+def _old_anchor_frame0() -> bytes:
+    """An Anchor_Frame0 of another layout (older firmware: NLink V1.2) that passes the header,
+    length and tail checks; read with today's layout its first slot's distances are the
+    issue's 650.24 m, 509.45 m and 0.13 m."""
+    f = bytearray(_vendor_frames()["Anchor_Frame0"])
+    o = 2  # slot 0
+    struct.pack_into("<8H", f, o + 11, 65024, 50945, 13, 0, 0, 0, 0, 0)
+    return bytes(f)
+
+
+def test_nlink_anchor_frame0_of_another_layout_is_refused_loudly(tmp_path):
+    old = _old_anchor_frame0()
+    p = make_parser("nlink")
+    assert p.feed(old, 1.0) == []
+    assert p.problems.counts["nlink: frame of unknown layout"] == 1
+    cap = tmp_path / "old.bin"
+    cap.write_bytes(old * 3)
+    r = _export(cap, tmp_path / "log.jsonl", "?format=nlink")
+    assert r.returncode == 2 and "no range read as nlink" in r.stderr and "Traceback" not in r.stderr
+    # today's frames around it are read as before
+    good = _vendor_frames()["Anchor_Frame0"]
+    p = make_parser("nlink")
+    assert len(p.feed(good + old + good, 1.0)) == 16
+
+
+@pytest.mark.parametrize("name,offset,value", [
+    ("Tag_Frame0", 22, (600_000).to_bytes(3, "little")),  # a 600 m range: beyond LinkTrack's span
+    ("Tag_Frame0", 3, b"\x09"),  # no such role
+    ("Anchor_Frame0", 3, b"\x01"),  # a slot of an anchor's report of tags that is not a tag
+    ("Anchor_Frame0", 894, b"\x02"),  # a tag does not send the anchors' frame
+])
+def test_nlink_implausible_fields_refuse_the_frame(name, offset, value):
+    f = bytearray(_vendor_frames()[name])
+    f[offset:offset + len(value)] = value
+    if name != "Anchor_Frame0":
+        f[-1] = sum(f[:-1]) & 0xFF  # a valid checksum: only the layout check can refuse it
+    p = make_parser("nlink")
+    assert p.feed(bytes(f), 1.0) == []
+    assert p.problems.counts["nlink: frame of unknown layout"] == 1
+
+
+def test_nlink_node_frames_keep_first_path_and_total_power():
+    ev = make_parser("nlink").feed(_vendor_frames()["Node_Frame2"], 1.0)
+    # the vendor's own test expects fp_rssi -88.5 / -90 and rx_rssi -79.5 for these nodes
+    assert ev[0].signal == Signal(rx_dbm=-79.5, fp_dbm=-88.5) and ev[1].signal.fp_dbm == -90.0

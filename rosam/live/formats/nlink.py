@@ -14,6 +14,16 @@ all little-endian, distances int24 in mm unless said:
                         2 reserved, voltage, anchor count, then (anchor id, dis int24) each
     0x02, 0x03, 0x07, 0x09: other length-prefixed frames without tag-anchor ranges: skipped.
 
+A frame that passes its header, length and checksum (or tail) is then checked for today's
+layout, since older firmware (NLink V1.2's Anchor_Frame0) sends frames of the same header and
+length laid out otherwise, which read as today's give ranges like 650.24 m with no error. Roles
+must be LinkTrack roles (and a tag slot a tag, the anchors' frame an anchor's or console's),
+anchor slots distinct, every distance within the family's span. A frame that fails is refused
+whole, counted as a frame of unknown layout: once one field is misread none of it is trusted.
+NLink frames carry no version field; no older layout is read, as none is published.
+Node_Frame2/3/5 give each range's first-path and total received power (fp_rssi, rx_rssi, in
+-0.5 dBm steps), kept as the range's signal.
+
 Every frame but Anchor_Frame0 ends in a checksum (sum of the other bytes mod 256). Framing
 resynchronises on the next 0x55 after a bad frame; skipped bytes are counted once per run of
 garbage, whatever the chunking, and a bad frame once: the headers its own bytes happen to
@@ -24,7 +34,7 @@ from __future__ import annotations
 
 import struct
 
-from rosam.core.events import RangeEvent
+from rosam.core.events import RangeEvent, Signal
 
 from .base import LINKTRACK_SPAN_M, Parser
 
@@ -33,12 +43,17 @@ HEADER = b"\x55\x01"
 DIS_OFFSET = 22
 N_ANCHORS = 8
 ANCHOR_FRAME_LEN, ANCHOR_TAIL = 896, 0xEE
-ROLE_ANCHOR = 1
+ROLE_ANCHOR, ROLE_TAG, ROLE_CONSOLE = 1, 2, 3
+MAX_ROLE = 6  # linktrack_role_e: node, anchor, tag, console, dt master, dt slave, monitor
 MAX_FRAME = 2048  # longer "length fields" are garbage that happens to follow a 0x55
 # function mark -> (node count offset, first node offset, node size, id size); None: no ranges
 NODE_FRAMES = {0x04: (118, 119, 13, 1), 0x05: (20, 21, 7, 1), 0x08: (23, 24, 10, 4)}
 NODE_FRAME4 = 0x06
 OTHER_FRAMES = {0x02, 0x03, NODE_FRAME4, 0x07, 0x09}
+
+
+class UnknownLayout(ValueError):
+    """A frame of a known header and length whose fields are not today's layout."""
 
 
 def _int24(b: bytes, i: int) -> int:
@@ -144,6 +159,24 @@ class NlinkParser(Parser):
         self._run_had_bad_frame = False
 
     def _frame(self, frame: bytes, t: float):
+        try:
+            return self._decode(frame, t)
+        except UnknownLayout as e:
+            self.bad("nlink: frame of unknown layout",
+                     f"nlink: refused a frame 55 {frame[1]:02x} ({len(frame)} bytes) not in today's NLink layout "
+                     f"({e}); older firmware (NLink V1.2) is not read: update the module's firmware")
+            return []
+
+    def _check_mm(self, mm: int) -> None:
+        if mm > self.max_range_m * 1000:
+            raise UnknownLayout(f"distance {mm / 1000:.2f} m beyond the {self.max_range_m:g} m span")
+
+    @staticmethod
+    def _check_role(role: int, what: str, allowed=None) -> None:
+        if role > MAX_ROLE or (allowed is not None and role not in allowed):
+            raise UnknownLayout(f"{what} role {role}")
+
+    def _decode(self, frame: bytes, t: float):
         mark = frame[1]
         if mark == 0x01:
             return self._tag_frame0(frame, t)
@@ -156,43 +189,53 @@ class NlinkParser(Parser):
         self.note("nlink: frame without ranges", f"nlink: skipped a frame of function mark 0x{mark:02x}")
         return []
 
-    @staticmethod
-    def _tag_frame0(frame: bytes, t: float):
+    def _tag_frame0(self, frame: bytes, t: float):
         tag = str(frame[2])
+        self._check_role(frame[3], "tag frame")
         out = []
         for k in range(N_ANCHORS):
             mm = _int24(frame, DIS_OFFSET + 3 * k)
+            self._check_mm(mm)
             if mm > 0:
                 out.append(RangeEvent(t, str(k), mm / 1000.0, tag=tag))
         return out
 
-    @staticmethod
-    def _anchor_frame0(frame: bytes, t: float):
-        out = []
+    def _anchor_frame0(self, frame: bytes, t: float):
+        self._check_role(frame[ANCHOR_FRAME_LEN - 2], "sender", (ROLE_ANCHOR, ROLE_CONSOLE))
+        out, seen = [], set()
         for s in range(30):
             o = 2 + 27 * s
             if frame[o] == 0xFF:
                 continue  # empty slot
+            if frame[o] in seen:
+                raise UnknownLayout(f"tag {frame[o]} in two slots")
+            seen.add(frame[o])
+            self._check_role(frame[o + 1], "tag slot", (ROLE_TAG,))
             dis = struct.unpack_from("<8H", frame, o + 11)
+            for cm in dis:
+                self._check_mm(cm * 10)
             out += [RangeEvent(t, str(k), cm / 100.0, tag=str(frame[o])) for k, cm in enumerate(dis) if cm > 0]
         return out
 
-    @staticmethod
-    def _node_frame(frame: bytes, t: float, count_at: int, first: int, size: int, id_size: int):
+    def _node_frame(self, frame: bytes, t: float, count_at: int, first: int, size: int, id_size: int):
         role = frame[4]
+        self._check_role(role, "sender")
         me = int.from_bytes(frame[5:5 + id_size], "little")
         out = []
         for i in range(frame[count_at]):
             o = first + i * size
+            self._check_role(frame[o], "node")
             other = int.from_bytes(frame[o + 1:o + 1 + id_size], "little")
-            mm = _int24(frame, o + 1 + id_size)
+            at = o + 1 + id_size
+            mm = _int24(frame, at)
+            self._check_mm(mm)
             if mm <= 0:
                 continue
             # A tag lists the anchors it ranged to; an anchor (console mode) lists the tags.
             anchor, tag = (me, other) if role == ROLE_ANCHOR else (other, me)
-            out.append(RangeEvent(t, str(anchor), mm / 1000.0, tag=str(tag)))
+            signal = Signal.of(rx_dbm=frame[at + 4] / -2.0, fp_dbm=frame[at + 3] / -2.0)
+            out.append(RangeEvent(t, str(anchor), mm / 1000.0, tag=str(tag), signal=signal))
         return out
-
 
     def _node_frame4(self, frame: bytes, t: float):
         out, o = [], 21
@@ -205,6 +248,7 @@ class NlinkParser(Parser):
                 raise ValueError("anchor list runs past the frame")
             for k in range(n):
                 mm = _int24(frame, o + 4 * k + 1)
+                self._check_mm(mm)
                 if mm > 0:
                     out.append(RangeEvent(t, str(frame[o + 4 * k]), mm / 1000.0, tag=str(tag)))
             o += 4 * n
