@@ -205,3 +205,14 @@ def test_nlink_node_frames_keep_first_path_and_total_power():
     ev = make_parser("nlink").feed(_vendor_frames()["Node_Frame2"], 1.0)
     # the vendor's own test expects fp_rssi -88.5 / -90 and rx_rssi -79.5 for these nodes
     assert ev[0].signal == Signal(rx_dbm=-79.5, fp_dbm=-88.5) and ev[1].signal.fp_dbm == -90.0
+
+
+def test_dwm1001_keeps_the_quality_factor_of_each_range():
+    line = (b"DIST,2;[AN0,C584,160,0,-1510]=[3176,100];[AN1,8287,-2700,0,1340]=[2801,87];"
+            b"POS=[502,827,803,58];\r\n")
+    ev = make_parser("dwm1001").feed(line, 1.0)
+    assert [e.signal.quality for e in ev] == [100, 87]
+    from rosam.live.formats import dwm1001_tlv
+    resp = dwm1001_tlv.encode(0, {"1151": 3.0}, {"1151": (5.0, 8.0, 2.25)}, tag=(1.0, 2.0, 0.5))
+    (e,) = make_parser("dwm1001-tlv").feed(resp, 1.0)
+    assert e.signal == Signal(quality=100)

@@ -10,7 +10,9 @@ Anchor id = 4-hex-digit short address; x,y,z = the anchor position configured in
 it seeds a known-anchor prior with ``live.anchor_sigma`` unless it is (0,0,0), which is what
 an anchor whose position was never set reports. Each anchor group is read on its own, so a
 corrupted group (high update rates garble the UART) costs that group, counted, not the line.
-Ranges are projected to the plane by the height difference (rosam.live.formats.height); while
+The accelerometer firmware's `=[range,quality]` and the TLV API's per-distance quality are
+kept as the range's signal (``Signal.quality``, 0-100). Ranges are projected to the plane by
+the height difference (rosam.live.formats.height); while
 the tag height is unknown the ranges wait, and ranges to anchors with no height are passed on
 as measured, counted. Terminal escape codes and the `dwm> ` prompt are stripped (base).
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 import math
 import re
 
-from rosam.core.events import RangeEvent
+from rosam.core.events import RangeEvent, Signal
 from rosam.core.source import KnownAnchor
 
 from .base import LineParser, finite_float
@@ -39,7 +41,7 @@ class Dwm1001Parser(LineParser):
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
         self.height = TagHeight(self.config.tag_height)
-        self._held: list[tuple[float, str, float, float]] = []  # (t, anchor, range, anchor z)
+        self._held: list[tuple] = []  # (t, anchor, range, anchor z, quality)
 
     def parse_line(self, line: str, t: float):
         if line.startswith("DIST,") and ";" in line:
@@ -108,8 +110,8 @@ class Dwm1001Parser(LineParser):
         return groups, pos
 
     def _accel_line(self, line: str):
-        groups = [(m.group(1).upper(), *(int(v) / 1000.0 for v in m.group(2, 3, 4, 5)))
-                  for m in _ACC_GROUP.finditer(line)]
+        groups = [(m.group(1).upper(), *(int(v) / 1000.0 for v in m.group(2, 3, 4, 5)), int(m.group(6)))
+                  for m in _ACC_GROUP.finditer(line)]  # the last field: the range's quality factor
         try:
             announced = int(line.split(";", 1)[0].split(",")[1])
         except (ValueError, IndexError):
@@ -140,7 +142,7 @@ class Dwm1001Parser(LineParser):
         if pos is not None:
             self.height.note_device_z(pos[2])
         seen, known, fresh = set(), [], []
-        for aid, x, y, z, r in groups:
+        for aid, x, y, z, r, *q in groups:  # q: the range's quality factor, when the line has one
             if aid in seen:  # a garbled line can repeat a group; the first intact one counts
                 self.bad("dwm1001: repeated anchor group",
                          f"dwm1001: a second group for anchor {aid} in one line was left out")
@@ -150,7 +152,7 @@ class Dwm1001Parser(LineParser):
             if not unset:
                 self._announce(aid, x, y)
                 known.append((x, y, z, r))
-            fresh.append((t, aid, r, None if unset else z))
+            fresh.append((t, aid, r, None if unset else z, q[0] if q else None))
         self.height.note_round(known)
         return self._release(fresh)
 
@@ -160,10 +162,10 @@ class Dwm1001Parser(LineParser):
         if tag_z is None and not force and len(self._held) <= self.config.height_hold_ranges:
             return []  # wait for the height: a guessed 0 would shorten every range
         held, self._held = self._held, []
-        out = [self._project(t, aid, r, az, tag_z) for t, aid, r, az in held]
+        out = [self._project(*h, tag_z) for h in held]
         return [e for e in out if e is not None]
 
-    def _project(self, t, aid, r, az, tag_z):
+    def _project(self, t, aid, r, az, quality, tag_z):
         r = self.near_range(r, aid)  # within the antenna delay's margin: 0; below it: dropped
         if r is None:
             return None
@@ -171,13 +173,13 @@ class Dwm1001Parser(LineParser):
             why = "anchor position not set" if az is None else "tag height unknown"
             self.note("dwm1001: range not projected",
                       f"dwm1001: range to {aid} used as measured (3-D): {why}")
-            return RangeEvent(t, aid, r)
+            return RangeEvent(t, aid, r, signal=Signal.of(quality=quality))
         dz = az - tag_z
         if r * r < dz * dz:
             self.note("dwm1001: range below height difference",
                       f"dwm1001: range {r} m to {aid} is shorter than the height difference {dz:.2f} m")
             return None
-        return RangeEvent(t, aid, math.sqrt(r * r - dz * dz))
+        return RangeEvent(t, aid, math.sqrt(r * r - dz * dz), signal=Signal.of(quality=quality))
 
     def finish(self):
         return self.in_span(self._release([], force=True))

@@ -92,8 +92,8 @@ class Dwm1001TlvParser(Dwm1001Parser):
         if resp[at] == 0x49:
             for k in range(resp[at + 2]):
                 o = at + 3 + 20 * k
-                addr, dist, _dq, x, y, z, _q = struct.unpack_from("<HIBiiiB", resp, o)
-                groups.append((f"{addr:04X}", x / 1000.0, y / 1000.0, z / 1000.0, dist / 1000.0))
+                addr, dist, dq, x, y, z, _q = struct.unpack_from("<HIBiiiB", resp, o)
+                groups.append((f"{addr:04X}", x / 1000.0, y / 1000.0, z / 1000.0, dist / 1000.0, dq))
         else:  # an anchor node's distances are to tags: not the robot's ranges to anchors
             self.note("dwm1001-tlv: anchor node response",
                       "dwm1001-tlv: skipped distances reported by an anchor node (poll the tag)")
