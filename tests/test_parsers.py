@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 from rosam.core.events import OdometryEvent, RangeEvent, Signal
 from rosam.live.config import LiveConfig
 from rosam.live.formats import FORMATS, make_odometry_parser, make_parser
-from rosam.live.formats import csv as csv_fmt, dwm1001, dwm1001_tlv, makerfabs, nlink, trek1000
+from rosam.live.formats import csv as csv_fmt, dwm1001, dwm1001_tlv, dwm3001, makerfabs, nlink, trek1000
 
 DWM_LINE = (b"DIST,4,AN0,1151,5.00,8.00,2.25,6.44,AN1,0CA8,0.00,8.00,2.25,6.50,"
             b"AN2,111C,5.00,0.00,2.25,3.37,AN3,1150,0.00,0.00,2.25,3.43,POS,2.57,4.98,1.68,52\r\n")
@@ -115,6 +115,7 @@ SAMPLES = {
     "dwm1001": DWM_LINE,
     "dwm1001-tlv": dwm1001_tlv.encode(0, {"1151": 3.0, "0CA8": 4.0}, {"1151": (5, 8, 2.25), "0CA8": (0, 8, 2.25)},
                                       tag=(1.0, 2.0, 0.5)),
+    "dwm3001": dwm3001.encode(0, {"0001": 1.52, "0002": 3.07}, seq=5),
     "trek1000": TREK_LINE,
     "makerfabs": MAKER_LINE,
     "nlink": nlink.encode(0, {"0": 1.0, "1": 2.0, "3": 4.0}),

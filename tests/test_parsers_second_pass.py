@@ -216,3 +216,93 @@ def test_dwm1001_keeps_the_quality_factor_of_each_range():
     resp = dwm1001_tlv.encode(0, {"1151": 3.0}, {"1151": (5.0, 8.0, 2.25)}, tag=(1.0, 2.0, 0.5))
     (e,) = make_parser("dwm1001-tlv").feed(resp, 1.0)
     assert e.signal == Signal(quality=100)
+
+
+# -- Qorvo DWM3001CDK: FiRa notifications (CLI firmware) and QANI JSON blocks
+
+NTF_MULTI = (b"SESSION_INFO_NTF: {session_handle=1, sequence_number=5, block_index=5, n_measurements=3\r\n"
+             b' [mac_address=0x0001, status="SUCCESS", distance[cm]=152, nlos=0, RSSI=-72.5];\r\n'
+             b' [mac_address=0x0002, status="RX_TIMEOUT"];\r\n'
+             b' [mac_address=0x0003, status="SUCCESS", distance[cm]=-12]}\r\n')
+NTF_ONE = (b'SESSION_INFO_NTF: {session_handle=1, sequence_number=6, block_index=6, n_measurements=1 '
+           b'[mac_address=0x0001, status="SUCCESS", distance[cm]=149]}\r\n')
+QANI = (b'{"Block":941, "results":[{"Addr":"0x0001","Status":"Ok","D_cm":39,"LPDoA_deg":0.00,"LAoA_deg":0.00,'
+        b'"LFoM":0,"RAoA_deg":0.00,"CFO_100ppm":615},{"Addr":"0x0002","Status":"Err"}]}\r\n')
+QANI_MULTI = (b'{"Block":942,\r\n "results":[\r\n  {"Addr":"0x0002","Status":"Ok","D_cm":244}\r\n ]\r\n}\r\n')
+BANNER = (b"DWM3001CDK - DW3_QM33_SDK - FreeRTOS\r\nINITF -MULTI -ADDR=0 -PADDR=[1,2,3]\r\n"
+          b"FiRa Session Parameters: {\r\nSESSION_ID: 42,\r\nCHANNEL_NUMBER: 9,\r\n}\r\nOK\r\n"
+          b'SESSION_STATUS_NTF: {state="ACTIVE", reason="State change with session management commands"}\r\n')
+
+
+def test_dwm3001_fira_notifications_multi_and_one_line():
+    p = make_parser("dwm3001")
+    stream = BANNER + NTF_MULTI + NTF_ONE
+    ev = [e for i in range(0, len(stream), 9) for e in p.feed(stream[i:i + 9], float(i))]
+    assert [(e.anchor, e.range) for e in ev] == [("0001", 1.52), ("0003", 0.0), ("0001", 1.49)]
+    assert ev[0].signal == Signal(rx_dbm=-72.5, nlos=False)
+    assert p.problems.counts["dwm3001: measurement failed"] == 1  # the timeout: counted, no range
+    assert p.problems.counts["dwm3001: negative range clamped to 0"] == 1
+    assert "dwm3001: broken line" not in p.problems.counts
+
+
+def test_dwm3001_qani_json_blocks_and_their_error_status():
+    p = make_parser("dwm3001")
+    ev = p.feed(QANI + QANI_MULTI, 1.0)
+    assert [(e.anchor, e.range) for e in ev] == [("0001", 0.39), ("0002", 2.44)]
+    assert p.problems.counts["dwm3001: measurement failed"] == 1  # the Err result
+    assert "dwm3001: broken line" not in p.problems.counts
+
+
+def test_dwm3001_broken_notifications_are_counted():
+    p = make_parser("dwm3001")
+    cut = NTF_MULTI.split(b"\r\n")[0] + b"\r\n"  # a header whose blocks never came
+    ev = p.feed(cut + NTF_ONE + NTF_ONE.replace(b"n_measurements=1", b"n_measurements=2")
+                + b'{"Block":"x"}\r\n', 1.0)
+    assert [e.range for e in ev] == [1.49]
+    assert p.problems.counts["dwm3001: broken line"] == 3
+
+
+def test_dwm3001_capture_is_found_by_itself(tmp_path):
+    cap = tmp_path / "dwm3001.log"
+    cap.write_bytes(BANNER + (NTF_MULTI + NTF_ONE) * 3)
+    src, ranges = _open(cap)
+    assert src.device_format == "dwm3001" and len(ranges) == 9
+    cap.write_bytes(QANI * 4)
+    src, ranges = _open(cap)
+    assert src.device_format == "dwm3001" and len(ranges) == 4
+
+
+# -- Arduino IDE serial monitor timestamps, any line format
+
+def test_arduino_ide_timestamp_prefix_on_any_line_format(tmp_path):
+    stamp = b"14:02:31.518 -> "
+    for fmt, text, n in [("makerfabs", b"from: 1786\t Range: 1.23 m\t RX power: -80.50 dBm\r\n", 1),
+                         ("trek1000", b"mc 0f 00000663 000005a3 00000512 000004cb 095f c1 00024c24 a0:0\r\n", 4),
+                         ("dwm1001", b"DIST,1,AN0,1151,5.00,8.00,2.25,6.44,POS,2.57,4.98,1.68,52\r\n", 1),
+                         ("csv", b"1782,7.19\r\n", 1), ("dwm3001", NTF_ONE, 1)]:
+        p = make_parser(fmt)
+        assert len(p.feed(stamp + text, 0.0)) == n and not p.problems, fmt
+        cap = tmp_path / f"{fmt}.log"
+        cap.write_bytes((stamp + text) * 4)
+        src, ranges = _open(cap)
+        assert src.device_format == fmt and len(ranges) == 4 * n
+
+
+# -- Makerfabs MaUWB DW3000 multi-anchor multi-tag reports
+
+AT_RANGE = (b"AT+RANGE=tid:1,mask:05,seq:63,range:(120,0,30,0,0,0,0,0),"
+            b"rssi:(-80.25,0.00,-77.93,0.00,0.00,0.00,0.00,0.00)\r\n"
+            b"AT+RANGE=tid:2,mask:02,seq:64,range:(0,431,0,0,0,0,0,0),"
+            b"rssi:(0.00,-85.10,0.00,0.00,0.00,0.00,0.00,0.00)\r\n")
+
+
+def test_makerfabs_dw3000_multi_tag_reports():
+    p = make_parser("makerfabs")
+    ev = p.feed(b"AT+SETRPT=1\r\nOK\r\n" + AT_RANGE + b'{"id":3,"range":[0,53,423,0,0,0,0,0]}\r\n', 1.0)
+    assert [(e.tag, e.anchor, e.range) for e in ev] == [
+        ("1", "0", 1.2), ("1", "2", 0.3), ("2", "1", 4.31), ("3", "1", 0.53), ("3", "2", 4.23)]
+    assert ev[1].signal == Signal(rx_dbm=-77.93) and ev[3].signal is None
+    assert not p.problems
+    p.feed(b"AT+RANGE=tid:1,mask:05,seq:63,range:(120,0,30),rssi:()\r\n", 1.0)
+    assert p.problems.counts["makerfabs: broken line"] == 1
+    assert best_format([(0.0, AT_RANGE * 2)], LiveConfig(), final=True) == "makerfabs"

@@ -25,7 +25,7 @@ from rosam.live.clock import now
 from rosam.live.formats import format_module
 from rosam.live.formats import odometry as odom_fmt
 
-ROUND_FORMATS = {"dwm1001", "dwm1001-tlv", "trek1000", "nlink"}  # one line carries a round of all anchors
+ROUND_FORMATS = {"dwm1001", "dwm1001-tlv", "dwm3001", "trek1000", "nlink"}  # one line carries a round of all anchors
 MAX_ANCHORS = {"trek1000": 4, "nlink": 8}
 
 
@@ -116,6 +116,8 @@ class SimDevice:
             return {n: str(i) for i, n in enumerate(names[: MAX_ANCHORS[f]])}
         if f in ("dwm1001", "dwm1001-tlv"):
             return {n: f"{0x1A00 + i:04X}" for i, n in enumerate(names)}
+        if f == "dwm3001":  # FiRa short MAC addresses, the controlees from 1 (the tag is 0)
+            return {n: f"{1 + i:04X}" for i, n in enumerate(names)}
         if f == "makerfabs":
             return {n: f"{0x1780 + i:X}" for i, n in enumerate(names)}
         return {n: n for n in names}

@@ -11,6 +11,7 @@ FORMATS: dict[str, tuple[str, str]] = {
     "csv": ("rosam.live.formats.csv", "CsvParser"),
     "dwm1001": ("rosam.live.formats.dwm1001", "Dwm1001Parser"),
     "dwm1001-tlv": ("rosam.live.formats.dwm1001_tlv", "Dwm1001TlvParser"),
+    "dwm3001": ("rosam.live.formats.dwm3001", "Dwm3001Parser"),
     "trek1000": ("rosam.live.formats.trek1000", "Trek1000Parser"),
     "makerfabs": ("rosam.live.formats.makerfabs", "MakerfabsParser"),
     "nlink": ("rosam.live.formats.nlink", "NlinkParser"),

@@ -34,7 +34,7 @@ _DIST = re.compile(r"^DIST:\s*(\S+)\s*m\b")
 _AT_RANGE = re.compile(r"^AT\+RANGE=tid:(\d{1,3}),mask:([0-9A-Fa-f]{1,2}),seq:(\d+),"
                        rf"range:\(((?:{_NUM},){{7}}{_NUM})\),rssi:\(((?:{_NUM},){{7}}{_NUM})\)$")
 N_ANCHORS = 8  # the AT module's anchor indices 0-7
-CM = 0.01
+CM = 100.0  # the AT module's ranges are whole centimetres
 
 
 class MakerfabsParser(LineParser):
@@ -88,7 +88,7 @@ class MakerfabsParser(LineParser):
         out = []
         for i in range(N_ANCHORS):
             if mask >> i & 1:
-                r = self.near_range(cm[i] * CM, str(i))
+                r = self.near_range(cm[i] / CM, str(i))
                 if r is not None:
                     out.append(RangeEvent(t, str(i), r, tag=tag, signal=Signal.of(rx_dbm=rssi[i] or None)))
         return out
@@ -106,7 +106,7 @@ class MakerfabsParser(LineParser):
             return None
         out = []
         for i, v in enumerate(cm):
-            r = self.near_range(v * CM, str(i)) if v != 0 else None  # 0: no range to that anchor
+            r = self.near_range(v / CM, str(i)) if v != 0 else None  # 0: no range to that anchor
             if r is not None:
                 out.append(RangeEvent(t, str(i), r, tag=str(tag)))
         return out
