@@ -44,7 +44,9 @@ class Trek1000Parser(LineParser):
         mask, mm, tag, rx = parsed
         events = []
         for i, v in enumerate(mm):
-            if mask >> i & 1 and v < 0x80000000:  # a negative int32 is the device's own error value
+            if mask >> i & 1 and v >= 0x80000000:  # a negative int32: the device's own error value
+                self.note("trek1000: range error value", f"trek1000: anchor {i} reported error {v - (1 << 32)}")
+            elif mask >> i & 1:
                 power = rx[0] if len(rx) == 1 else rx[i] if rx else None
                 events.append(RangeEvent(t, str(i), v / 1000.0, tag=tag, signal=Signal.of(rx_dbm=power)))
         return events
