@@ -9,8 +9,9 @@ tag), the tag number and the anchor number. Builds differ around that core, and 
 a 1-digit debug field, 8 ranges (the 8-anchor build, mask up to ff) and RX power after the
 reporter: one figure for the report (kept on each of its ranges) or one per range (each kept
 on its own), in dBm, with or without the unit. Anchors are the range indices ("0".."7"); the
-tag number goes into the event's ``tag``, so several tags on one stream stay apart. `ma` (anchor-anchor) and `mr` (raw, not
-bias-corrected) lines are ignored, not errors.
+tag number goes into the event's ``tag``, so several tags on one stream stay apart. `ma`
+(anchor-anchor) and `mr` (raw, not bias-corrected) lines are ignored, not errors; a range the
+device marks with its error value (a negative int32) is counted.
 """
 from __future__ import annotations
 
