@@ -305,7 +305,7 @@ def test_a_stated_sigma_is_a_prior_the_fit_weighs_by_the_data():
         pending = init.pending(set())
         if fixed:
             assert np.linalg.norm(res.xy - anchor) < 3 * noise and "A" not in pending
-            assert res.noise_sigma_m == pytest.approx(noise, rel=0.3) and res.stated_sigma_m == stated
+            assert res.found_sigma_m == pytest.approx(noise, rel=0.3) and res.stated_sigma_m == stated
         else:
             assert f"stated sigma {stated:.2f} m is {note}" in pending["A"], pending
             assert "min_baseline_sigmas" in pending["A"]
@@ -340,10 +340,12 @@ def test_a_fit_that_is_not_accepted_says_why_it_waits():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_initialiser_decides_alike_at_every_scale(seed):
-    """Every decision is in the fit's own noise units: the same geometry at 1/5, 1 and 40 times
-    the size, with noise in proportion (a 2 m room, a plaza, an acoustic field), fixes the
-    anchor after about the same number of ranges and within its claimed sigma, though the
-    initialiser's first scale (0.5 m) is the same for all."""
+    """Every decision is in the ranges' own noise units: the same geometry at 1/5, 1 and 40 times
+    the size, with noise in proportion (a 2 m room, a plaza, an acoustic field) and ranges
+    stating a sigma twice too large, fixes the anchor after about the same number of ranges and
+    within its claimed sigma, though the initialiser's configured scale (0.5 m) is the same for
+    all. (Ranges that state nothing start from that configured 0.5 m until the smoother has
+    measured their noise: in a 2 m room their first anchor waits, see README.)"""
     rng = np.random.default_rng(seed)
     base_anchor = np.array([4.0, 9.0])
     s = np.linspace(0, 1.5 * np.pi, 150)
@@ -356,7 +358,7 @@ def test_the_initialiser_decides_alike_at_every_scale(seed):
         r = np.linalg.norm(p - a, axis=1) + 0.2 * size * unit_noise
         at = None
         for k in range(len(s)):
-            init.add("A", p[k], r[k], float(k))
+            init.add("A", p[k], r[k], float(k), 0.4 * size)
             res = init.try_initialize("A")
             if res is not None and at is None:
                 at = (k, res.xy / size, res.fit_sigma_m / size)

@@ -341,10 +341,14 @@ def test_ctrl_c_or_sigterm_in_run_keeps_what_was_read(tmp_path, sig):
 
 
 def test_far_anchor_claiming_a_tiny_sigma_is_warned(capsys, tmp_path):
-    """field_size=1000: the smoother puts an anchor ~1342 m off with a sigma of ~20 m."""
-    rc, _, err = run(capsys, "run", "sim:default?field_size=1000", "-e", "rosam", "--out", tmp_path / "o",
-                     "--no-progress", "--no-refine")
+    """field_size=1000: anchors that join the EKF at once (anchors.init = unknown, sigma 10 m)
+    at a guess hundreds of metres off, which 120 s at 0.4 m/s cannot correct. (The smoother
+    used to put one 1342 m off with a sigma of 20 m there; it now waits for the geometry.)"""
+    cfg = tmp_path / "unknown.toml"
+    cfg.write_text('[ekf.anchors]\ninit = "unknown"\n')
+    rc, _, err = run(capsys, "run", "sim:default?field_size=1000", "-e", "ekf", "--config", cfg, "--out",
+                     tmp_path / "o", "--no-progress")
     assert rc == 0, err
-    assert "rosam: 1 anchor(s) further from the truth than 10 of their own sigmas" in err
-    m = metrics(tmp_path / "o")["estimators"]["rosam"]
+    assert "ekf: " in err and "anchor(s) further from the truth than 10 of their own sigmas" in err
+    m = metrics(tmp_path / "o")["estimators"]["ekf"]
     assert m["anchors_overconfident"] and m["anchor_rmse_m"] > 100

@@ -71,7 +71,9 @@ def _run(ekf, odom, poses, anchors, sigma_stated, noise, scale=1.0, seed=0):
 def test_ranges_that_disagree_with_odometry_are_leaned_off():
     """A known anchor whose ranges are 10 % long against a stated 0.05 m sigma, odometry that
     states a tight covariance and is exact: without the monitor the robot is dragged off its
-    odometry; with it, the anchor is suspended while its ranges disagree."""
+    odometry; with it, the anchor is suspended while its ranges disagree. (The factor the
+    filter learns on the stated sigma, 3.8 here, explains part of the bias as noise, so the
+    monitor suspends fewer ranges than when the statement was taken at its word: 180, was 300+.)"""
     odom, poses = _drive(n=1200, cov=((1e-4, 0.0, 0.0), (0.0, 1e-4, 0.0), (0.0, 0.0, 1e-6)))
     anchors = {"A": (5.0, 12.0)}
     ctx = EstimatorContext(start_pose=(0.0, 0.0, 0.0), known_anchors=(KnownAnchor("A", 5.0, 12.0, 0.05),))
@@ -85,7 +87,8 @@ def test_ranges_that_disagree_with_odometry_are_leaned_off():
     err_on = _run(ekf_on, odom, poses, anchors, 0.05, 0.05, scale=1.1)
     ekf_on.finish()
     rep = ekf_on.stats.extra["range_consistency"]["anchors"]["A"]
-    assert rep["suspensions"] >= 1 and rep["ranges_suspended"] > 300
+    assert rep["suspensions"] >= 1 and rep["ranges_suspended"] > 100
+    assert rep["positive_share"] > 0.8  # the disagreement is one-sided: a bias, shown
     assert err_on < 0.7 * err_off
 
 
@@ -102,20 +105,20 @@ def test_consistent_ranges_are_not_suspended():
     assert err < 0.2
 
 
-def test_survey_waits_visibly_when_ranges_are_noisier_than_stated():
-    """Ranges stating 0.1 m but 1 m noisy: the survey fit cannot be explained by dead
-    reckoning at the stated sigma, so the anchor stays pending and says why; stating the
-    true sigma lets it join."""
+def test_a_survey_weighs_ranges_noisier_than_stated_by_the_data():
+    """Ranges stating 0.1 m but 1 m noisy: the statement is a prior, not the truth. The survey
+    fit's spread (about 1 m) is noted against it, the anchor joins all the same, and the filter
+    weighs the ranges by the data's factor (about 10), not at 0.1 m; honest ones join too."""
     odom, poses = _drive(n=1200)
     anchors = {"7": (4.0, 9.0)}
     ctx = EstimatorContext(start_pose=(0.0, 0.0, 0.0))
     ekf = EKF(EKFConfig(), ctx)
     _run(ekf, odom, poses, anchors, 0.1, 1.0)
     est = ekf.estimate()
-    assert "7" not in est.anchors
-    assert "disagree with dead reckoning" in est.pending["7"]
+    assert "7" in est.anchors and est.pending == {}
     ekf.finish()
-    assert ekf.stats.extra["pending"] == est.pending
+    assert any("stated 0.1 m is optimistic" in n for n in ekf.stats.extra["stated_sigma_notes"])
+    assert 5.0 < ekf.stats.extra["stated_sigma_factor"] < 20.0
     honest = EKF(EKFConfig(), ctx)
     _run(honest, odom, poses, anchors, 0.1, 0.1)
     assert "7" in honest.estimate().anchors and honest.estimate().pending == {}
@@ -147,10 +150,10 @@ def test_known_priors_widen_the_gate_so_it_keeps_most_ranges():
     assert err < float(np.sqrt(np.mean(np.sum(offsets ** 2, axis=1))))
 
 
-def test_goats_noise_is_used_as_stated_and_its_ranges_wait():
+def test_goats_noise_is_stated_and_its_ranges_weighed_by_the_data():
     """End to end on pyfg:goats_15 (gtsam wheel): each EDGE_SE2 covariance is the step's Q,
-    each EDGE_RANGE variance the range's R; its ranges cannot be explained by dead reckoning
-    at that R, so no anchor joins, the EKF says why, and its poses are dead reckoning's."""
+    each EDGE_RANGE variance the range's stated R; its ranges spread far more than that, so the
+    survey notes the statement as optimistic and the filter multiplies R by the data's factor."""
     from rosam.config import load_config
     from rosam.core.events import OdometryEvent as Odo
     from rosam.sources import open_source
@@ -175,7 +178,7 @@ def test_goats_noise_is_used_as_stated_and_its_ranges_wait():
             assert ev.sigma == 0.75  # the file's variance 0.5625, as a sigma
             ekf.process(ev)
     assert checked
-    est = ekf.estimate()
-    assert est.anchors == {}
-    assert "stated sigma 0.75" in est.pending["1"]
-    assert np.allclose(est.pose[:2], dr[:2], atol=1e-6)
+    ekf.finish()
+    assert ekf.estimate().anchors  # beacons joined, weighed by what their ranges show
+    assert any("stated 0.75 m is optimistic" in n for n in ekf.stats.extra["stated_sigma_notes"])
+    assert 1.5 < ekf.stats.extra["stated_sigma_factor"] < 10.0

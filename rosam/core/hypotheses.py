@@ -223,12 +223,7 @@ def valley_extent(xy: np.ndarray, robot_xy: np.ndarray, ranges: np.ndarray,
     cost = robust_cost(residuals(ring, p, r), scale, loss)
     f0 = residuals(xy, p, r)
     c0 = float(robust_cost(f0, scale, loss))
-    # the unit: the fit's own mean square (an uncalibrated ranger's model error counts), over
-    # the residuals within 3 robust spreads: outliers (a third of NLOS ranges) must not
-    # widen it until the whole ring fits
-    spread = 1.4826 * float(np.median(np.abs(f0 - np.median(f0))))
-    inl = np.abs(f0 - np.median(f0)) <= 3.0 * spread
-    s2 = max(scale ** 2, float(np.mean(f0[inl] ** 2)) if inl.any() else 0.0)
+    s2 = max(scale ** 2, float(np.mean(f0 ** 2)))
     ok = 2.0 * (cost - min(c0, cost.min())) / s2 < chi2
     i0 = n_angles // 2  # ang0 sits in the middle of the sweep
     if ok.all():

@@ -33,8 +33,10 @@ class AnchorInit:
     # Worst one-sigma of the fit from range noise alone (``cov`` also holds the effect of an
     # uncalibrated scale, see AnchorInitConfig.scale_sigma); this is what is gated.
     fit_sigma_m: float = 0.0
-    # The ranges' noise as the fit found it (robust residual spread): the unit of every test.
+    # The unit of every test: the ranges' noise as the fit found it (robust residual spread,
+    # found_sigma_m), and no less than the scale the fit started from.
     noise_sigma_m: float = 0.0
+    found_sigma_m: float = 0.0
     stated_sigma_m: float = math.nan  # what the ranges stated (median), nan when nothing
 
 
@@ -58,8 +60,9 @@ class AnchorInitializer:
     fix the anchor. ``robust_scale_m``: the first fit's loss scale for ranges that state no
     sigma (the smoother keeps it at its current range noise); a stated sigma times
     ``stated_factor`` is the first for those that do. Every decision is then made in units of
-    the fit's own robust residual spread, so one set of thresholds holds in a 2 m room and on
-    a kilometre field; ``sigma_floor_m`` only keeps that unit above zero."""
+    the fit's own robust residual spread (never below that first scale), so one set of
+    thresholds holds in a 2 m room and on a kilometre field; ``sigma_floor_m`` only keeps that
+    unit above zero."""
 
     def __init__(self, cfg: AnchorInitConfig | None = None, robust_scale_m: float = 0.5,
                  sigma_floor_m: float = 0.03):
@@ -227,18 +230,25 @@ class AnchorInitializer:
         # far), else the current range noise
         s0 = float(np.median(stated[known])) * self.stated_factor if known.any() else self.robust_scale_m
         base = baseline_m(p)
-        if base < cfg.min_baseline_sigmas * self.sigma_floor_m:
-            tr.reason = "the robot has not moved while ranging it"
+        if base < cfg.min_baseline_sigmas * s0:  # not worth a solve yet (nor a step of backoff)
+            tr.reason = (f"the robot has moved {base:.2f} m while ranging it < anchor_init.min_baseline_sigmas = "
+                         f"{cfg.min_baseline_sigmas:g} x the ranges' {s0:.2f} m")
             return None
         self.solves += 1
         tr.solved_once, tr.new_since_solve = True, 0
         tr.geometry_at_solve = self._geometry(p)
         tr.interval = min(max(tr.interval, cfg.recompute_every / 1.5) * 1.5, cfg.max_backoff * cfg.recompute_every)
+        # The loss scale, also the unit the hypotheses are told apart in and the valley is
+        # measured in: the first scale, or, for ranges that state a sigma, the fit's own spread
+        # when that is clearly larger (an optimistic statement: an acoustic modem's). Not for
+        # ranges that state nothing: before calibration their spread is mostly the ranger's
+        # scale and offset, and a loss that wide led the 7 % long, +0.5 m ranger's fit into a
+        # neighbouring basin (anchors 3.6 m off); never below the first (see the unit below).
         scale = s0
         hyps, (plausible, ambiguous) = self._fit(p, r, scale)
-        if plausible:
+        if plausible and known.any():
             found = self._noise(plausible[0].xy, p, r)
-            if not 1.0 / cfg.rescale_ratio <= found / scale <= cfg.rescale_ratio:
+            if found > cfg.rescale_ratio * scale:
                 scale = found
                 hyps, (plausible, ambiguous) = self._fit(p, r, scale)
         if not plausible:
@@ -247,23 +257,32 @@ class AnchorInitializer:
         best = plausible[0]
         noise = self._noise(best.xy, p, r)
         note = self._statement(stated[known], noise, int(known.sum()))
-        if base < cfg.min_baseline_sigmas * noise:
+        # The unit of every test below: the first scale (the statement, or the range noise the
+        # smoother knows by now), and for stated ranges their spread when it is larger (the
+        # statement was optimistic). Never the spread alone: before the ranger is calibrated its
+        # scale and offset errors are model errors the fit absorbs unseen (sim:bias fits were
+        # 0.5-0.9 m off claiming 0.03 m at a 0.1 m spread), and for ranges that state nothing
+        # the spread is mostly those errors (the 7 % long, +0.5 m ranger entered anchors early
+        # at its 0.8 m spread, and its start-up batch fell into a neighbouring basin).
+        unit = max(noise, s0) if known.any() else s0
+        if base < cfg.min_baseline_sigmas * unit:
             tr.reason = "; ".join(filter(None, (
                 f"the robot has moved {base:.2f} m while ranging it < anchor_init.min_baseline_sigmas = "
-                f"{cfg.min_baseline_sigmas:g} x the ranges' {noise:.2f} m", note)))
+                f"{cfg.min_baseline_sigmas:g} x the ranges' {unit:.2f} m", note)))
             return None
         tr.reason = "mirror image not excluded yet (the path must bend)" if ambiguous else ""
         if not ambiguous:
             extent = valley_extent(best.xy, p, r, scale, loss=_LOSS)
-            if not extent <= cfg.max_extent_sigmas * noise:
+            if not extent <= cfg.max_extent_sigmas * unit:
                 # Not fixed yet: report it as ambiguous (the valley is the alternative).
                 ambiguous = True
                 tr.reason = (f"the fit's cost valley is {extent:.2f} m long (> anchor_init.max_extent_sigmas = "
-                             f"{cfg.max_extent_sigmas:g} x the ranges' {noise:.2f} m): the ranges do not pin it yet")
+                             f"{cfg.max_extent_sigmas:g} x the ranges' {unit:.2f} m): the ranges do not pin it yet")
         out = AnchorInit(anchor=anchor, xy=best.xy.copy(), cov=best.cov.copy(),
                          hypotheses=[h.xy.copy() for h in plausible], ambiguous=ambiguous,
                          inlier_fraction=best.inlier_fraction,
-                         rms_residual_m=best.rms_residual_m, n_used=len(r), noise_sigma_m=noise,
+                         rms_residual_m=best.rms_residual_m, n_used=len(r), noise_sigma_m=unit,
+                         found_sigma_m=noise,
                          stated_sigma_m=float(np.median(stated[known])) if known.any() else math.nan)
         out.fit_sigma_m = float(math.sqrt(max(np.linalg.eigvalsh(out.cov)[-1], 0.0)))
         if cfg.scale_sigma > 0:

@@ -133,7 +133,7 @@ class Anchors:
             if not (np.all(np.isfinite(res.xy)) and np.all(np.isfinite(res.cov))):
                 continue
             if res.stated_sigma_m > 0:  # what the fit found of the ranges' statement
-                self.noise.hint_stated(res.noise_sigma_m / res.stated_sigma_m)
+                self.noise.hint_stated(res.found_sigma_m / res.stated_sigma_m)
             cov = self.acfg.init_cov_inflation * np.asarray(res.cov) + np.eye(2) * self.acfg.init_sigma_floor ** 2
             out.append((a, res.xy, cov))
         return out

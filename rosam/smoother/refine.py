@@ -183,7 +183,7 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
     full, before = full_graph(track, log, anchors, ranges, hold)  # the joint cost, to check against
     if cfg.refine.method == "custom":
         result = levenberg_marquardt(full, before, cfg.refine.max_iterations, deadline)
-        if not (_cost_improved(full, before, result, stats) and adopt(result, 0, len(track), track, anchors)):
+        if not (_cost_improved(full, before, result, stats, motion_graph(track, log, anchors)) and adopt(result, 0, len(track), track, anchors)):
             return
         try:
             marg = gtsam.Marginals(full, result)
@@ -198,9 +198,12 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
     _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before, deadline)
 
 
-def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats) -> bool:
+def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, motion=None) -> bool:
     e0, e1 = graph.error(before), graph.error(after)
     stats.extra["refine_cost"] = [float(e0), float(e1)]
+    if motion is not None:
+        m0, m1 = motion.error(before), motion.error(after)
+        stats.extra["refine_motion_cost"] = [float(m0), float(m1)]
     if math.isfinite(e1) and e1 <= e0:
         return True
     stats.extra["refine"] = f"kept the smoother's estimate: batch cost {e0:.6g} -> {e1:.6g}"
@@ -252,7 +255,7 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
         return
     for ck, c in zip(ckeys, calib):
         result.insert(ck, np.asarray(c, dtype=float))
-    if not _cost_improved(full, before, result, stats) or not adopt(result, 0, n_kf, track, anchors):
+    if not _cost_improved(full, before, result, stats, motion_graph(track, log, anchors)) or not adopt(result, 0, n_kf, track, anchors):
         return
     for ck, cc in zip(ckeys, covs):
         anchors.calib_cov[ck] = cc

@@ -37,6 +37,7 @@ class Track:
         range is placed (estimated online: rosam.core.range_noise), or a constant (m)."""
         if isinstance(range_noise, (int, float)):
             range_noise = AdaptiveRangeSigma(float(range_noise), MIN_SAMPLES, 0.0, math.inf, enabled=False)
+            range_noise.stated_factor = 1.0  # a stated sigma as it is
         self.wcfg, self.ocfg, self.range_noise = window, odometry, range_noise
         self.motion = MotionNoise(odometry.sigma_xy_per_sqrt_m, odometry.sigma_theta_per_sqrt_m,
                                   odometry.sigma_theta_per_sqrt_rad, odometry.sigma_floor)
@@ -155,11 +156,26 @@ class Track:
         self.pending.clear()
 
     def velocity(self) -> np.ndarray:
-        """World-frame velocity between the two newest keyframes (zero before there are two)."""
+        """World-frame velocity from the newest keyframe back over the span that balances the
+        keyframes' position noise against the tag's acceleration (zero before two keyframes).
+
+        Between the two newest keyframes (0.1 s apart) the velocity carried each range's pose
+        and the online pose forward with the newest keyframe's whole position error twice over
+        (0.05 m over 0.1 s: 0.7 m/s). Over a span T the noise is sqrt(2) sigma_p / T and the
+        bias of a constant acceleration a is a T / 2: their sum is least at
+        T = sqrt(2 sqrt(2) sigma_p / a), with sigma_p the newest keyframe's and a the motion
+        prior's accel_sigma; at least one keyframe interval."""
         if len(self.kf_pose) < 2 or self.kf_t[-1] <= self.kf_t[-2]:
             return np.zeros(2)
-        a, b = self.kf_pose[-2], self.kf_pose[-1]
-        v = np.array([b[0] - a[0], b[1] - a[1]]) / (self.kf_t[-1] - self.kf_t[-2])
+        span = 0.0
+        if self.kf_cov is not None:
+            sigma_p = math.sqrt(max(0.5 * (self.kf_cov[0, 0] + self.kf_cov[1, 1]), 0.0))
+            span = math.sqrt(2.0 * math.sqrt(2.0) * sigma_p / self.ocfg.accel_sigma)
+        j = len(self.kf_pose) - 2
+        while j > 0 and self.kf_t[-1] - self.kf_t[j] < span:
+            j -= 1
+        a, b = self.kf_pose[j], self.kf_pose[-1]
+        v = np.array([b[0] - a[0], b[1] - a[1]]) / (self.kf_t[-1] - self.kf_t[j])
         return v if np.all(np.isfinite(v)) else np.zeros(2)
 
     @staticmethod

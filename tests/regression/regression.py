@@ -26,7 +26,13 @@ CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropo
          "sim:sparse?seed=0", "sim:rangeonly?seed=0",
          # The issue-10 live case's stand-in: a DWM1001 kit in a 12 x 9 m room, a tag walked at
          # 0.8 m/s on a figure-eight, ranges only, anchors known (sim:dwm1001).
-         "sim:dwm1001?seed=0"]
+         "sim:dwm1001?seed=0",
+         # The held-out kinds of data (issue 22): a 2.4 m room with ranges stating twice their
+         # noise and no start pose, a kilometre acoustic field with heavy tails stating a fifth
+         # of theirs, a survey of beacons ranged about once with priors, near-perfect odometry
+         # with one anchor, and a pessimistic statement.
+         "sim:room?seed=0", "sim:acoustic?seed=0", "sim:survey?seed=0", "sim:precise?seed=0",
+         "sim:pessimistic?seed=0"]
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
 
