@@ -36,7 +36,7 @@ MAD_SCALE_SE = 1.17
 class AnchorLifecycle:
     def __init__(self, kf: KalmanFilter, anchors: AnchorsConfig, survey: SurveyConfig, gate: GateConfig,
                  q_other: float, stats, sigma_floor: float, reference: str = "", on_join=None, on_remove=None,
-                 on_statement=None):
+                 on_statement=None, range_sigma=None):
         self.kf = kf
         self.cfg, self.survey_cfg, self.gate_cfg = anchors, survey, gate
         self.q_other = q_other
@@ -47,6 +47,9 @@ class AnchorLifecycle:
         self._on_remove = on_remove or (lambda i, k: None)
         # told (found spread / stated sigma) when a survey fit joins with stated ranges
         self._on_statement = on_statement or (lambda factor: None)
+        # the survey's unit for ranges: range_sigma(stated) -> metres (stated: their median
+        # sigma, or None), the filter's current view of the ranges' noise
+        self._range_sigma = range_sigma or (lambda stated: stated if stated else survey.range_sigma)
         self.index: dict[str, int] = {}
         self.pending: dict[str, str] = {}  # anchors seen but not in the state, and why
         self._P0: dict[str, np.ndarray] = {}
@@ -123,9 +126,13 @@ class AnchorLifecycle:
         c, axes = principal_frame(pts)
         local = (pts - c) @ axes.T  # along and across the path's main axis: frame independent
         extent = float(np.ptp(local[:, 0]))
-        if extent < cfg.min_baseline_sigmas * self.sigma_floor:
-            # the robot has not moved (or runs without odometry): nothing to fit
-            return f"baseline {extent:.2f} m: the robot has not moved"
+        stated = data[:, 3][np.isfinite(data[:, 3])]
+        stated_sigma = float(np.median(stated)) if len(stated) == len(data) else None
+        unit = self._range_sigma(stated_sigma)
+        if extent < cfg.min_baseline_sigmas * unit:
+            # the robot has not moved (or runs without odometry): nothing to fit yet
+            return (f"baseline {extent:.2f} m < survey.min_baseline_sigmas = {cfg.min_baseline_sigmas:g} x the "
+                    f"ranges' {unit:.2f} m")
         if cfg.bend_sigmas > 0.0:
             # The mirror image across a straight path is told apart only by how the path
             # bends; a bend smaller than the robot's own position uncertainty may be drift,
@@ -138,20 +145,22 @@ class AnchorLifecycle:
         fit = multilaterate(pts, dist, sigma_floor=self.sigma_floor, grid=cfg.grid)
         if fit is None:
             return "no fit"
-        # Every test below is in the fit's own range sigma (its robust residual scale), so the
-        # same settings hold in a 2 m room and on a kilometre acoustic field.
-        if extent < cfg.min_baseline_sigmas * fit.sigma:
-            return (f"baseline {extent:.2f} m < survey.min_baseline_sigmas = {cfg.min_baseline_sigmas:g} x the "
-                    f"ranges' {fit.sigma:.2f} m")
+        # Every test below is in the ranges' sigma: the filter's view of it, and for stated
+        # ranges their fit's spread when larger (the statement was optimistic), so the same
+        # settings hold in a 2 m room and on a kilometre acoustic field.
+        if stated_sigma is not None and fit.sigma > unit:
+            unit = fit.sigma
+            if extent < cfg.min_baseline_sigmas * unit:
+                return (f"baseline {extent:.2f} m < survey.min_baseline_sigmas = {cfg.min_baseline_sigmas:g} x the "
+                        f"ranges' {unit:.2f} m")
         if fit.runner_up_gap < cfg.ambiguity:
             return f"ambiguous (cost gap {fit.runner_up_gap:.1f} < {cfg.ambiguity:g})"
         sd = math.sqrt(float(np.max(np.linalg.eigvalsh(fit.cov))))
-        if sd > cfg.max_sigma_sigmas * fit.sigma:
+        if sd > cfg.max_sigma_sigmas * unit:
             return (f"fit too uncertain ({sd:.2f} m > survey.max_sigma_sigmas = {cfg.max_sigma_sigmas:g} x the "
-                    f"ranges' {fit.sigma:.2f} m)")
-        stated = data[:, 3][np.isfinite(data[:, 3])]
-        if len(stated):
-            self._statement(float(np.median(stated)), fit.sigma, fit.inliers)
+                    f"ranges' {unit:.2f} m)")
+        if stated_sigma is not None:
+            self._statement(stated_sigma, fit.sigma, fit.inliers)
         self._join(aid, fit.xy, fit.cov * cfg.cov_inflation, robot_cross=True)
         self.stats.extra["anchors_surveyed"] += 1
         self._surveyed.add(aid)

@@ -87,9 +87,10 @@ class SurveyConfig:
 
     min_ranges: int = knob(20, lo=4, hi=100000, why="ranges before a fit is tried")
     max_ranges: int = knob(400, lo=4, hi=100000, why="newest ranges kept per anchor")
-    min_baseline_sigmas: float = knob(4.0, lo=0.0, hi=INF, why="the path's extent along its main axis, in the fit's own range sigmas, before a fit joins: a fit over a short arc joined metres off")
+    min_baseline_sigmas: float = knob(4.0, lo=0.0, hi=INF, why="the path's extent along its main axis, in the ranges' sigma (below), before a fit joins: a fit over a short arc joined metres off")
+    range_sigma: float = knob(0.5, lo=0.0, lo_open=True, hi=INF, hi_open=True, why="m: the unit of the survey's tests for ranges that state no sigma (at 0.5 m the metres chosen on Plaza: 2 m, 0.5 m); a statement times the data's factor replaces it, or the fit's spread when larger. Not the fit's spread alone: before calibration that is mostly the ranger's scale and offset (the 7 %, +0.5 m ranger's anchors went 1.4 -> 3.2 m off)")
     every: int = knob(5, lo=1, hi=100000, why="refit after this many new ranges (cost)")
-    max_sigma_sigmas: float = knob(1.0, lo=0.0, lo_open=True, hi=INF, why="largest fit std accepted, in the fit's own range sigmas (its geometry's dilution of precision: well conditioned)")
+    max_sigma_sigmas: float = knob(1.0, lo=0.0, lo_open=True, hi=INF, why="largest fit std accepted, in the ranges' sigma (its geometry's dilution of precision: well conditioned)")
     ambiguity: float = knob(25.0, lo=0.0, hi=INF, why="cost gap (chi-square units) the runner-up minimum must lose by: waits out the mirror image")
     cov_inflation: float = knob(4.0, lo=1.0, hi=INF, hi_open=True, why="the fit takes the positions as exact: its covariance is inflated for their drift")
     grid: int = knob(60, lo=8, hi=1000, why="cells per side of the coarse search grid")

@@ -68,7 +68,7 @@ class EKF:
         self.anchors = AnchorLifecycle(self.kf, cfg.anchors, cfg.survey, cfg.gate, cfg.noise.q_other, self.stats,
                                        sigma_floor=cfg.noise.range_sigma_min, reference=cfg.gauge.reference_anchor,
                                        on_join=self.calibration.anchor_joins, on_remove=self._removed,
-                                       on_statement=self._statement_hint)
+                                       on_statement=self._statement_hint, range_sigma=self._survey_sigma)
         c = cfg.consistency
         self.consistency = RangeConsistency(c.window, c.median_ratio_max, c.enabled, c.persist_windows)
         self.range_sigma = AdaptiveRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
@@ -258,6 +258,12 @@ class EKF:
         if self.accepted:
             self.stats.ranges_used += 1
             self._after_update()
+
+    def _survey_sigma(self, stated: float | None) -> float:
+        """The survey's unit: a statement times the data's factor on statements, else the
+        survey's prior (survey.range_sigma). Not R's online estimate: on the regression sims it
+        moved later anchors' tests (80 m loop: anchors 0.040 -> 0.087 m)."""
+        return stated * self.stated_factor.sigma if stated else self.cfg.survey.range_sigma
 
     def _statement_hint(self, factor: float) -> None:
         """A survey fit's spread over the ranges' stated sigma: the factor until the
