@@ -62,7 +62,9 @@ def _run(args) -> int:
     # written. `live` and `sim-device` install their own handlers over this one.
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so a full or closed stdout is reported, not lost at exit
+        return code
     except RosamError as e:
         print(f"rosam: error: {e}", file=sys.stderr)
         return 2
@@ -71,6 +73,21 @@ def _run(args) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        # stdout on a full disk (/dev/full): whatever was written to files stays written
+        _stdout_lost()
+        print(f"rosam: error: cannot write to standard output: {e.strerror or e}", file=sys.stderr)
+        return 2
+
+
+def _stdout_lost() -> None:
+    """Drop what is buffered for a stdout that cannot take it, so exit does not retry."""
+    try:
+        sys.stdout = open(os.devnull, "w")
+    except OSError:
+        pass
 
 
 def _interrupt(*_):

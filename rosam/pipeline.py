@@ -78,10 +78,14 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
         label = spec if isinstance(spec, str) else source.meta.name
         res = _compute(source, label, names, config, refine, progress, stream_hash)
         if folder is not None:
-            write_results(folder.path, res.result, res.metrics, to_dict(res.config))
-            if render is not None:
-                res.files = render(folder.path, res)
-            res.out = folder.commit()
+            try:
+                write_results(folder.path, res.result, res.metrics, to_dict(res.config))
+                if render is not None:
+                    res.files = render(folder.path, res)
+                res.out = folder.commit()
+            except OSError as e:  # a full disk, a quota: the old results stay, this run's are dropped
+                raise RosamError(f"cannot write results to {out}: {e.strerror or e}; "
+                                 "earlier results there are left as they were") from None
             res.files = {k: res.out / p.name for k, p in res.files.items()}
             folder = None
         return res

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from rosam.core.errors import RosamError
+from rosam.core.files import umask, write_text_atomic
 from rosam.core.tum import write_tum
 
 RESULTS_DIR = Path("results")
@@ -28,37 +29,91 @@ _RESULT_FILE = re.compile(r"^(trajectory_.*\.tum|config\.json|metrics\.json|repo
 
 class ResultsFolder:
     """A results folder being written: files go to ``path`` (the staging folder) and
-    ``commit()`` puts them in place of ``target`` at once; ``abort()`` drops them."""
+    ``commit()`` puts them in place of ``target`` at once; ``abort()`` drops them.
+
+    ``target`` a symlink to a folder: the folder it points to is replaced and the link kept.
+    What a run killed with SIGKILL left beside the target (its staging folder, the old results
+    moved aside during the final renames) is recovered or removed when the next run starts:
+    both names carry the writer's PID, so a running writer's are never touched."""
 
     def __init__(self, target: str | Path):
-        self.target = Path(target)
+        self.given = Path(target)
+        self.target = _real_target(self.given)
         _check_replaceable(self.target)
         try:
             self.target.parent.mkdir(parents=True, exist_ok=True)
-            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".tmp",
+            recover_leftovers(self.target)
+            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".tmp",
                                               dir=self.target.parent))
             os.chmod(self.path, 0o777 & ~umask())  # mkdtemp makes it private; results are not
         except OSError as e:
-            raise RosamError(f"cannot write results to {self.target}: {e.strerror or e}") from None
+            raise RosamError(f"cannot write results to {self.given}: {e.strerror or e}") from None
 
     def commit(self) -> Path:
         old = None
         if self.target.is_dir():
-            old = self.target.parent / f".{self.target.name}.old-{os.getpid()}"
+            old = _old_name(self.target, os.getpid())
             os.rename(self.target, old)
-        os.rename(self.path, self.target)
+        try:
+            os.rename(self.path, self.target)
+        except OSError:
+            if old is not None:
+                os.rename(old, self.target)  # the old results back in place
+            raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        return self.target
+        return self.given
 
     def abort(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
 
 
-def umask() -> int:
-    old = os.umask(0)
-    os.umask(old)
-    return old
+def _real_target(target: Path) -> Path:
+    """The folder to replace: a symlink's destination (renaming onto the link would replace
+    the link, or fail when it dangles, after the whole run)."""
+    if not target.is_symlink():
+        return target
+    dest = target.resolve()
+    if not dest.exists():
+        raise RosamError(f"--out {target} is a symlink to {os.readlink(target)}, which does not exist; "
+                         "create that folder or choose another --out")
+    return dest
+
+
+def _old_name(target: Path, pid: int) -> Path:
+    return target.parent / f".{target.name}.old-{pid}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def recover_leftovers(target: Path) -> list[str]:
+    """Clean what dead writers of ``target`` left: their staging folders are removed; old
+    results moved aside are put back when ``target`` is missing (killed between the two final
+    renames), removed when the new results are in place. Says what it did on stderr."""
+    done = []
+    stage = re.compile(re.escape(f".{target.name}.") + r"(\d+)\..*\.tmp$")
+    moved = re.compile(re.escape(f".{target.name}.old-") + r"(\d+)$")
+    for p in sorted(target.parent.iterdir()) if target.parent.is_dir() else []:
+        m = moved.match(p.name) or stage.match(p.name)
+        if m is None or not p.is_dir() or p.is_symlink() or _alive(int(m.group(1))):
+            continue
+        if m.re is moved and not target.exists():
+            os.rename(p, target)
+            done.append(f"recovered the results a killed run had moved aside ({p.name} -> {target.name})")
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+            done.append(f"removed {p.name}, left by a killed run")
+    for msg in done:
+        print(f"rosam: warning: {msg}", file=sys.stderr)
+    return done
 
 
 def _check_replaceable(target: Path) -> None:
@@ -144,20 +199,6 @@ def write_json(path: Path, obj) -> list[str]:
     text = json.dumps(sanitized(obj, bad=bad), indent=2, allow_nan=False) + "\n"
     write_text_atomic(path, text)
     return bad
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Temp file beside ``path``, then rename: a reader never sees half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_results(out: Path, result, metrics: dict, config_dict: dict) -> None:

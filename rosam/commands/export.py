@@ -23,7 +23,7 @@ def main(args) -> int:
     from rosam.core.errors import RosamError
     from rosam.core.stream import checked_events
     from rosam.pipeline import report_problems
-    from rosam.results import umask
+    from rosam.core.files import umask
     from rosam.sources import open_source
     from rosam.sources.logfile import write_log
 

@@ -1,5 +1,6 @@
 """TUM trajectory files: one line `t x y z qx qy qz qw` per pose, z = 0, yaw as a quaternion
-about z. evo and most SLAM tools read them."""
+about z. evo and most SLAM tools read them. Written whole (``write_text_atomic``): a planted
+symlink is replaced, not followed."""
 from __future__ import annotations
 
 import math
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import write_text_atomic
 from .trajectory import Trajectory
 
 
@@ -15,8 +17,7 @@ def write_tum(path: str | Path, traj: Trajectory) -> None:
     sin, cos = math.sin, math.cos
     lines = [f"{t:.9f} {x:.6f} {y:.6f} 0 0 0 {sin(th / 2):.9f} {cos(th / 2):.9f}\n"
              for t, (x, y, th) in zip(np.asarray(traj.t).tolist(), np.asarray(traj.poses).tolist())]
-    with open(path, "w") as f:
-        f.write("".join(lines))
+    write_text_atomic(path, "".join(lines))
 
 
 def read_tum(path: str | Path) -> Trajectory:
