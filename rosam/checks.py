@@ -2,8 +2,10 @@
 
 Each check adds its figures to the estimator's metrics.json entry and returns a one-line
 warning for the console: internal errors (an estimator's exception), stalls (one process()
-call far longer than the rest, which a p99 hides), trajectories too short to score, and
-anchors further from the truth than their own covariance admits.
+call far longer than the rest, which a p99 hides), trajectories too short to score, ranges
+given but none used, ground truth on another clock than the estimates, and anchors further
+from the truth than their own covariance admits. ``clean_truth`` runs before the pass: a
+source's ground truth with non-finite poses or times going back is cut to its usable rows.
 """
 from __future__ import annotations
 
@@ -21,8 +23,67 @@ def run_warnings(result, metrics: dict, config) -> list[str]:
         warnings += _internal_errors(name, run, m)
         warnings += _stalls(name, run, m, config.run.stall_s)
         warnings += _short_trajectories(name, run, result)
+        warnings += _no_ranges_used(name, run, m, result)
+        warnings += _truth_elsewhere(name, run, result, config.run.min_truth_overlap)
         warnings += _overconfident_anchors(name, m, config.run.anchor_overconfidence_sigmas)
     return warnings
+
+
+def clean_truth(meta) -> str | None:
+    """Drop the ground-truth rows that cannot be scored against (a NaN pose made the final
+    alignment's SVD fail after the whole run) and anchors with non-finite positions; the
+    warning saying what was dropped, or None."""
+    from rosam.core.source import GroundTruth
+    from rosam.core.trajectory import Trajectory
+
+    gt = meta.ground_truth
+    if gt is None:
+        return None
+    t, poses = np.asarray(gt.trajectory.t, dtype=float), np.asarray(gt.trajectory.poses, dtype=float)
+    keep = np.isfinite(t) & np.all(np.isfinite(poses), axis=1)
+    # times must increase for interpolation: a row not after every kept row before it goes
+    idx = np.flatnonzero(keep)
+    if idx.size:
+        running = np.maximum.accumulate(t[idx])
+        later = np.r_[True, t[idx][1:] > running[:-1]]
+        keep[:] = False
+        keep[idx[later]] = True
+    anchors = {k: v for k, v in gt.anchors.items() if all(math.isfinite(float(c)) for c in v)}
+    dropped, bad_anchors = int(len(t) - keep.sum()), len(gt.anchors) - len(anchors)
+    if not dropped and not bad_anchors:
+        return None
+    meta.ground_truth = GroundTruth(Trajectory(t[keep], poses[keep]), anchors, gt.valid_from)
+    return (f"ground truth: {dropped} of {len(t)} pose(s) left out (non-finite, or time not increasing)"
+            + (f", {bad_anchors} anchor(s) with a non-finite position" if bad_anchors else "")
+            + "; metrics use the rest")
+
+
+def _no_ranges_used(name: str, run, m: dict, result) -> list[str]:
+    """Ranges in the stream but none used: every one rejected (a stated sigma of 1e-6 m made
+    each an outlier), and the run looked clean."""
+    used, n = m.get("ranges_used"), len(result.ranges)
+    if used != 0 or n == 0 or not getattr(run.estimator, "uses_ranges", True):
+        return []
+    return [f"{name}: used none of the {n} ranges in the stream (rejected {m.get('ranges_rejected')}); "
+            "no range informed its estimate"]
+
+
+def _truth_elsewhere(name: str, run, result, min_overlap: float) -> list[str]:
+    """Ground truth that covers little of the estimate's time span: another clock (+1000 s
+    gave ATE null, silently) or another part of the run; the ATE then scores the overlap only."""
+    gt = result.source.meta.ground_truth
+    traj = run.online.trajectory()
+    if gt is None or len(gt.trajectory) < 2 or len(traj) < 2:
+        return []
+    t0, t1 = float(traj.t[0]), float(traj.t[-1])
+    g0, g1 = float(gt.trajectory.t[0]), float(gt.trajectory.t[-1])
+    span = t1 - t0
+    overlap = max(0.0, min(t1, g1) - max(t0, g0))
+    if span <= 0 or overlap >= min_overlap * span:
+        return []
+    return [f"{name}: ground truth covers t = {g0:.3f}..{g1:.3f} s, the estimate t = {t0:.3f}..{t1:.3f} s "
+            f"({100 * overlap / span:.0f} % overlap; run.min_truth_overlap = {min_overlap:g}): another clock? "
+            + ("no ATE" if overlap == 0 else "ATE scores the overlap only")]
 
 
 def _internal_errors(name: str, run, m: dict) -> list[str]:

@@ -34,6 +34,9 @@ class RunConfig:
     anchor_overconfidence_sigmas: float = knob(10.0, lo=1.0, why=(
         "with ground truth, an anchor further off than this many of its own sigmas is flagged: "
         "an anchor 1342 m off claimed sigma 20 m"))
+    min_truth_overlap: float = knob(0.5, lo=0.0, hi=1.0, why=(
+        "ground truth covering less than this fraction of an estimate's time span is warned about: "
+        "truth on another clock (+1000 s) gave ATE null without a word"))
 
 
 @dataclass
@@ -163,6 +166,8 @@ def load_config(path: str | Path | None = None) -> Config:
         raise ConfigError(f"config file not found: {p}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config file {p} is not valid TOML: {e}") from None
+    except RecursionError:  # tomllib recurses per nested array or inline table (5000 deep)
+        raise ConfigError(f"config file {p} nests arrays or tables too deeply to be a rosam config") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"config file {p} is not UTF-8 text (byte {e.start}): TOML files are UTF-8") from None
     except OSError as e:

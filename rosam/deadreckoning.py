@@ -29,6 +29,7 @@ def dead_reckoned_ranges(events, start_pose, seconds: float | None = None):
 
 class DeadReckoning:
     name = "deadreckoning"
+    uses_ranges = False  # so "used none of the ranges" is not said of it (rosam.checks)
 
     def __init__(self, config=None, context: EstimatorContext | None = None):
         context = context or EstimatorContext()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from rosam.checks import run_warnings
+from rosam.checks import clean_truth, run_warnings
 from rosam.config import Config, to_dict
 from rosam.core.errors import RosamError, SourceError
 from rosam.core.source import EstimatorContext, Source
@@ -73,10 +73,11 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
     problem = meta_problem(source.meta)
     if problem:
         raise SourceError(f"{spec if isinstance(spec, str) else source.meta.name}: {problem}")
+    truth_warning = clean_truth(source.meta)
     folder = ResultsFolder(out) if out is not None else None
     try:
         label = spec if isinstance(spec, str) else source.meta.name
-        res = _compute(source, label, names, config, refine, progress, stream_hash)
+        res = _compute(source, label, names, config, refine, progress, stream_hash, truth_warning)
         if folder is not None:
             try:
                 write_results(folder.path, res.result, res.metrics, to_dict(res.config))
@@ -94,7 +95,8 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
             folder.abort()
 
 
-def _compute(source: Source, label: str, names, config: Config, refine, progress, stream_hash) -> PipelineResult:
+def _compute(source: Source, label: str, names, config: Config, refine, progress, stream_hash,
+             truth_warning: str | None = None) -> PipelineResult:
     estimators = build_estimators(names, config, source)
     result = run_estimators(
         source, estimators,
@@ -109,7 +111,7 @@ def _compute(source: Source, label: str, names, config: Config, refine, progress
     if stream_hash:
         add_stream_hash(metrics, result)
     metrics["interrupted"] = result.interrupted
-    metrics["warnings"] = run_warnings(result, metrics, config)
+    metrics["warnings"] = ([truth_warning] if truth_warning else []) + run_warnings(result, metrics, config)
     metrics = sanitize_metrics(metrics)
     return PipelineResult(source, result, metrics, None, effective_config(config, source))
 

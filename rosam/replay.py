@@ -21,7 +21,7 @@ from typing import Iterator
 
 from rosam.core.errors import SourceError
 from rosam.core.source import KnownAnchor, Problems, Source, SourceMeta
-from rosam.live.config import LiveConfig
+from rosam.live.config import LiveConfig, live_knob_problem
 from rosam.live.decoder import UWB, StreamDecoder
 from rosam.live.formats import AUTO, FORMATS
 
@@ -205,6 +205,9 @@ def open_capture(arg, options, config) -> Source:
         if not changes["capture_rate_hz"] > 0:
             raise SourceError("capture option rate must be positive (records per second)")
     live = dataclasses.replace(live, **changes)
+    problem = live_knob_problem(live, changes)
+    if problem:
+        raise SourceError(problem)
     src = CaptureSource(path, SourceMeta(name=f"capture:{path.name}", finite=True), fmt, live)
     say = _say(f"capture {path.name}")
     if fmt == AUTO:

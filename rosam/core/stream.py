@@ -35,8 +35,9 @@ def checked_events(events: Iterable[Event], problems: Problems,
             problems.add("duplicate event", f"dropped an event repeated verbatim at t={ev.t:.6f} s "
                                             "(a doubled log line would count odometry twice)")
             continue
-        if isinstance(ev, RangeEvent) and range_sigma_problem(ev):
-            problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f}")
+        if isinstance(ev, RangeEvent) and range_sigma_problem(ev, limits):
+            problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f} (not a "
+                         f"number >= input.min_range_sigma_m = {limits.min_range_sigma_m:g} m)")
             ev = RangeEvent(ev.t, ev.anchor, ev.range, None, ev.tag)
             key = event_key(ev) if with_keys else None
         last_t = ev.t

@@ -29,6 +29,11 @@ class EventLimits:
         "one increment turning more than two full turns is a corrupt line (1e9 rad was taken)"))
     max_time_s: float = knob(1.0e10, lo=0.0, lo_open=True, why=(
         "stamps past year 2286 in Unix seconds are corrupt; their differences lose all precision"))
+    min_range_sigma_m: float = knob(1.0e-3, lo=0.0, why=(
+        "a range's own stated sigma under 1 mm is no UWB, radio or acoustic ranger's: sigma 1e-6 "
+        "on every range made both estimators reject them all, silently; such a sigma is ignored"))
+    max_anchor_id_chars: int = knob(64, lo=1, hi=1 << 20, why=(
+        "an anchor id longer than this is a corrupt field: a 64 MB id made a 134 MB metrics.json"))
     drop_duplicates: bool = knob(True, why=(
         "an event repeated verbatim (same time, same values) is a doubled log line: every "
         "odometry increment counted twice took a sim run from 0.02 to 5.3 m ATE"))
@@ -38,7 +43,8 @@ DEFAULT_LIMITS = EventLimits()
 # What an estimator checks on its own: no plausibility limits, which are the stream's
 # ``[input]`` settings (the runner applies them) and which the estimator does not know.
 NO_LIMITS = EventLimits(max_range_m=math.inf, max_odom_distance_m=math.inf, max_odom_turn_rad=math.inf,
-                        max_time_s=math.inf, drop_duplicates=False)
+                        max_time_s=math.inf, min_range_sigma_m=0.0, max_anchor_id_chars=1 << 62,
+                        drop_duplicates=False)
 
 
 def is_number(value) -> bool:
@@ -75,7 +81,11 @@ def event_problem(ev, limits: EventLimits = DEFAULT_LIMITS) -> tuple[str, str] |
 
 def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | None:
     if not isinstance(ev.anchor, str) or not ev.anchor.strip():
-        return "invalid anchor id", f"dropped a range at t={ev.t:.3f} with anchor id {ev.anchor!r}"
+        return "invalid anchor id", f"dropped a range at t={ev.t:.3f} with anchor id {_short(ev.anchor)}"
+    if len(ev.anchor) > limits.max_anchor_id_chars:
+        return "invalid anchor id", (f"dropped a range at t={ev.t:.3f} with an anchor id of {len(ev.anchor)} "
+                                     f"characters ({_short(ev.anchor)}; input.max_anchor_id_chars = "
+                                     f"{limits.max_anchor_id_chars})")
     if not _finite(ev.range) or ev.range < 0.0:
         return "invalid range", f"dropped range {ev.range!r} to anchor {ev.anchor} at t={ev.t:.3f}"
     if ev.range > limits.max_range_m:
@@ -84,13 +94,19 @@ def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | Non
     return None
 
 
+def _short(v, n: int = 40) -> str:
+    """A value for a message: its repr cut to ``n`` characters (a 64 MB id once went verbatim)."""
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + f"...({len(r)} chars)"
+
+
 def _odometry_problem(ev: OdometryEvent, limits: EventLimits) -> tuple[str, str] | None:
     if not (_finite(ev.dx) and _finite(ev.dy) and _finite(ev.dtheta)):
         return "invalid odometry", (f"dropped odometry at t={ev.t:.3f} with a non-finite or non-numeric "
                                     f"value ({ev.dx!r}, {ev.dy!r}, {ev.dtheta!r})")
     if ev.cov is not None and not _covariance_ok(ev.cov):
         return "invalid odometry covariance", (f"dropped odometry at t={ev.t:.3f}: its covariance is not a "
-                                               "finite, symmetric 3x3 with a non-negative diagonal")
+                                               "finite, symmetric, positive definite 3x3")
     dist = math.hypot(ev.dx, ev.dy)
     if dist > limits.max_odom_distance_m or abs(ev.dtheta) > limits.max_odom_turn_rad:
         return "implausible odometry", (f"dropped odometry at t={ev.t:.3f}: distance {dist:g} m, "
@@ -109,14 +125,33 @@ def _covariance_ok(cov) -> bool:
         return False
     if not all(math.isfinite(v) for r in rows for v in r):
         return False
-    return all(rows[i][i] >= 0.0 for i in range(3)) and all(
-        abs(rows[i][j] - rows[j][i]) <= 1e-9 * (1.0 + abs(rows[i][j])) for i in range(3) for j in range(i))
+    symmetric = all(abs(rows[i][j] - rows[j][i]) <= 1e-9 * (1.0 + abs(rows[i][j]))
+                    for i in range(3) for j in range(i))
+    return symmetric and _positive_definite(rows)
 
 
-def range_sigma_problem(ev: RangeEvent) -> bool:
-    """A range's own sigma that cannot be used (non-numeric, non-finite or not positive)."""
+def _positive_definite(a) -> bool:
+    """Cholesky of a 3x3, written out (no numpy here): a covariance with c01 = 1 on a unit
+    diagonal claims dx and dy are one number, and was taken as information on both."""
+    l00 = a[0][0]
+    if not l00 > 0.0:
+        return False
+    l00 = math.sqrt(l00)
+    l10, l20 = a[1][0] / l00, a[2][0] / l00
+    d1 = a[1][1] - l10 * l10
+    if not d1 > 1e-12 * a[1][1]:
+        return False
+    l11 = math.sqrt(d1)
+    l21 = (a[2][1] - l20 * l10) / l11
+    d2 = a[2][2] - l20 * l20 - l21 * l21
+    return d2 > 1e-12 * a[2][2]
+
+
+def range_sigma_problem(ev: RangeEvent, limits: EventLimits = NO_LIMITS) -> bool:
+    """A range's own sigma that cannot be used (non-numeric, non-finite, not positive, or, with
+    the stream's ``limits``, under ``min_range_sigma_m``)."""
     s = ev.sigma
-    return s is not None and not (_finite(s) and s > 0.0)
+    return s is not None and not (_finite(s) and s > 0.0 and s >= limits.min_range_sigma_m)
 
 
 def usable(ev) -> bool:
@@ -165,6 +200,9 @@ def anchors_problem(anchors) -> str | None:
     for a in anchors:
         if not isinstance(a.id, str) or not a.id.strip():
             return f"known anchor with an empty id at ({a.x!r}, {a.y!r})"
+        if len(a.id) > DEFAULT_LIMITS.max_anchor_id_chars:
+            return (f"known anchor id of {len(a.id)} characters ({_short(a.id)}; over "
+                    f"input.max_anchor_id_chars = {DEFAULT_LIMITS.max_anchor_id_chars})")
         if a.id in seen:
             return f"known anchor {a.id} given twice"
         seen.add(a.id)

@@ -54,3 +54,24 @@ class LiveConfig:
     viewer_grpc_port: int = knob(9876, lo=1, hi=65535, why="rerun's log server (the browser connects to it)")
     viewer_web_port: int = knob(9090, lo=1, hi=65535, why="the web viewer's files")
     viewer_memory_limit: str = "256MB"  # rerun's server buffer for late viewers; oldest dropped beyond
+
+
+def live_knob_problem(live: LiveConfig, changed) -> str | None:
+    """The first of the ``changed`` settings outside its knob's range: options in a source name
+    (`capture:F?rate=1e300`) skip the config loader, so they are checked here by the same rule."""
+    import dataclasses
+    import math
+
+    from rosam.core.knob import check_value
+
+    names = {"capture_rate_hz": "rate"}
+    for f in dataclasses.fields(live):
+        if f.name in changed:
+            value = getattr(live, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                return f"option {names.get(f.name, f.name)} must be finite, got {value!r}"
+            problem = check_value(f.metadata, value, f.name)
+            if problem:
+                return problem.replace(f"config key '{f.name}'", f"option {names.get(f.name, f.name)} "
+                                       f"([live] {f.name})")
+    return None

@@ -221,6 +221,8 @@ class Smoother:
         the final trajectory is returned as is."""
         if not self.log.keep:
             self.stats.extra["refine"] = "skipped: no history kept"
+        elif len(self.track) == 0:  # never started (a 36-event capture): no x0 to solve from
+            self.stats.extra["refine"] = "skipped: no keyframe"
         else:
             try:
                 self.anchors.noise.restate(self.log.all_ranges())

@@ -81,6 +81,10 @@ def validate(cfg: SimConfig) -> None:
     need(cfg.n_anchors >= 1, "n_anchors must be at least 1")
     need(cfg.field_size > 0 and cfg.margin >= 0, "field_size must be > 0 and margin >= 0")
     need(cfg.duration_s > 0, "duration_s must be > 0")
+    n_events = cfg.duration_s * (cfg.odom_rate + cfg.n_anchors * cfg.range_rate)
+    need(n_events <= cfg.max_events, f"duration_s = {cfg.duration_s:g} makes {n_events:.3g} events "
+         f"(odometry at {cfg.odom_rate:g} Hz, {cfg.n_anchors} anchor(s) at {cfg.range_rate:g} Hz), over "
+         f"max_events = {cfg.max_events:g} (about 100 bytes each in memory)")
     need(cfg.speed > 0 and cfg.max_turn_rate > 0, "speed and max_turn_rate must be > 0")
     need(cfg.odom_rate > 0 and cfg.range_rate > 0, "odom_rate and range_rate must be > 0")
     need(min(cfg.odom_dist_noise, cfg.odom_dist_floor, cfg.odom_heading_noise,

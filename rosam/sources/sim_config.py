@@ -80,6 +80,11 @@ class SimConfig:
     known_anchors: bool = False
     known_sigma: float = knob(0.1, lo=0.0, hi=1000.0)  # m
 
+    max_events: int = knob(10_000_000, lo=1, hi=10**9, why=(
+        "duration_s x (odom_rate + n_anchors x range_rate) above this is refused before anything "
+        "is allocated: a run keeps about 100 bytes per event (truth, online poses, ranges for the "
+        "metrics), so 1e7 events is about 1 GB; duration_s = 1e7 died of MemoryError"))
+
 
 def knob_problem(cfg: SimConfig) -> str | None:
     """The first setting outside its knob's range (options given in a source name skip the

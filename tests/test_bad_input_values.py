@@ -1,0 +1,166 @@
+"""Issue 25, values that crashed a run or degraded it silently: a NaN in the header's ground
+truth, truth on another clock, range sigmas of 1e-6, a covariance that is not positive definite,
+a 4 MB anchor id, a TOML of 5000 nested arrays, a sim too large for memory, a capture rate past
+its limit, a 36-event DWM1001 capture. Each ends with exit 0 or 2, one line or a warning naming
+the problem, and results for what was usable."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rosam.cli import main as cli_main
+
+SIM = "sim?duration_s=20"
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def run(capsys, *args):
+    rc = cli_main([*map(str, args), "--no-progress"])
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err
+    return rc, out.out, out.err
+
+
+def one_line_error(rc, err, *words):
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rosam: error:"), err
+    for w in words:
+        assert w in err, (w, err)
+
+
+def metrics(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("log") / "sim.jsonl"
+    assert cli_main(["export", SIM, "--out", str(p)]) == 0
+    return p
+
+
+def edited(src: Path, dst: Path, edit=None, header=None) -> Path:
+    lines = src.read_text().splitlines()
+    head = json.loads(lines[0])
+    if header is not None:
+        header(head["meta"])
+    out = [json.dumps(head)]
+    for i, line in enumerate(lines[1:]):
+        rec = json.loads(line)
+        out.append(json.dumps(edit(i, rec) if edit else rec))
+    dst.write_text("\n".join(out) + "\n")
+    return dst
+
+
+def test_a_nan_pose_in_the_header_truth_is_left_out_and_metrics_written(capsys, sim_log, tmp_path):
+    def nan_pose(meta):
+        meta["ground_truth"]["poses"][5][0] = float("nan")
+
+    log = edited(sim_log, tmp_path / "nan.jsonl", header=nan_pose)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "ekf", "--out", tmp_path / "o")
+    assert rc == 0, err
+    assert "ground truth: 1 of 201 pose(s) left out" in err
+    assert metrics(tmp_path / "o")["estimators"]["ekf"]["ate_final_m"] < 0.2
+
+
+def test_truth_on_another_clock_is_warned(capsys, sim_log, tmp_path):
+    def shift(meta):
+        meta["ground_truth"]["t"] = [t + 1000.0 for t in meta["ground_truth"]["t"]]
+
+    log = edited(sim_log, tmp_path / "clock.jsonl", header=shift)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "ekf", "--out", tmp_path / "o")
+    assert rc == 0 and "another clock?" in err and "0 % overlap" in err, err
+    assert any("another clock" in w for w in metrics(tmp_path / "o")["warnings"])
+
+
+def test_range_sigmas_of_a_micrometre_are_ignored_and_counted(capsys, sim_log, tmp_path):
+    def tiny(i, r):
+        if r["type"] == "range":
+            r["sigma"] = 1e-6
+        return r
+
+    log = edited(sim_log, tmp_path / "sigma.jsonl", tiny)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "rosam,ekf", "--out", tmp_path / "o")
+    assert rc == 0 and "invalid range sigma" in err and "input.min_range_sigma_m" in err, err
+    for name, e in metrics(tmp_path / "o")["estimators"].items():
+        assert e["ranges_used"] > 500, name
+
+
+def test_an_estimator_that_uses_no_range_is_warned(capsys, sim_log, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[input]\nmin_range_sigma_m = 0.0\n")  # the 1e-6 sigmas through, as before
+
+    def tiny(i, r):
+        if r["type"] == "range":
+            r["sigma"] = 1e-6
+        return r
+
+    log = edited(sim_log, tmp_path / "sigma.jsonl", tiny)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "ekf,deadreckoning", "--config", cfg, "--out", tmp_path / "o")
+    assert rc == 0
+    assert "ekf: used none of the 1600 ranges" in err and "deadreckoning: used none" not in err, err
+
+
+def test_an_odometry_covariance_that_is_not_positive_definite_is_refused(capsys, sim_log, tmp_path):
+    n = []
+
+    def singular(i, r):
+        if r["type"] == "odom" and i > 100 and len(n) < 10:
+            r["cov"] = [[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            n.append(i)
+        return r
+
+    log = edited(sim_log, tmp_path / "cov.jsonl", singular)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "ekf", "--out", tmp_path / "o")
+    assert rc == 0 and "positive definite" in err, err
+    assert metrics(tmp_path / "o")["input_problems"] == {"invalid odometry covariance": 10}
+
+
+def test_a_huge_anchor_id_is_dropped_and_metrics_stay_small(capsys, sim_log, tmp_path):
+    def huge(i, r):
+        if i == 300 and r["type"] == "range":
+            r["anchor"] = "A" * (4 << 20)
+        return r
+
+    log = edited(sim_log, tmp_path / "id.jsonl", huge)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "rosam,ekf", "--out", tmp_path / "o")
+    assert rc == 0, err[:500]
+    assert "input.max_anchor_id_chars" in err and len(err) < 5000
+    assert (tmp_path / "o" / "metrics.json").stat().st_size < 200_000
+    assert metrics(tmp_path / "o")["input_problems"] == {"invalid anchor id": 1}
+
+
+def test_a_toml_of_5000_nested_arrays_is_one_line(capsys, tmp_path):
+    cfg = tmp_path / "deep.toml"
+    cfg.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    rc, _, err = run(capsys, "run", "sim?duration_s=5", "-e", "deadreckoning", "--config", cfg)
+    one_line_error(rc, err, "nests arrays or tables too deeply")
+
+
+@pytest.mark.parametrize("how", ["config", "option"])
+def test_a_sim_larger_than_memory_allows_is_refused_before_anything_is_allocated(capsys, tmp_path, how):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[sim]\nduration_s = 1e7\n")
+    args = ["--config", cfg] if how == "config" else []
+    spec = "sim" if how == "config" else "sim?duration_s=1e7"
+    rc, _, err = run(capsys, "run", spec, "-e", "deadreckoning", *args, "--out", tmp_path / "o")
+    one_line_error(rc, err, "max_events")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("rate, words", [("1e300", "<= 10000"), ("inf", "finite"), ("nan", "positive")])
+def test_a_capture_rate_past_its_limit_is_refused(capsys, tmp_path, rate, words):
+    rc, _, err = run(capsys, "run", f"capture:{FIXTURES / 'dwm1001_minicom_lec.log'}?rate={rate}", "-e", "ekf",
+                     "--out", tmp_path / "o")
+    one_line_error(rc, err, "rate", words)
+
+
+def test_a_short_dwm1001_capture_refines_without_an_internal_error(capsys, tmp_path):
+    rc, _, err = run(capsys, "run", f"capture:{FIXTURES / 'dwm1001_minicom_lec.log'}", "-e", "rosam",
+                     "--out", tmp_path / "o")
+    assert rc == 0 and "internal error" not in err, err
+    m = metrics(tmp_path / "o")
+    assert m["events"] == 36 and m["estimators"]["rosam"]["internal_errors"] == 0
