@@ -1,8 +1,15 @@
 """The one guard between a source and the estimators: drops bad events, counts them.
 
 Every source's events pass through ``checked_events`` (in the runner, the live loop, export
-and calibrate), so a NaN, an implausible value (``rosam.core.validate``), a time going
-backwards or an event repeated verbatim is handled in one place whatever the source.
+and calibrate), so a NaN, an implausible value (``rosam.core.validate``), a bad stamp or an
+event repeated verbatim is handled in one place whatever the source.
+
+Time order: an event older than the last one passed is dropped ("time going backwards").
+A jump forward of more than ``input.max_time_jump_s`` is held on probation: if an event then
+comes that goes on from before the jump, the events after the jump were the bad stamps and
+are dropped ("time jump"); once ``input.max_time_jump_events`` events agree with the jump, or
+the stream ends, it was a real gap and they pass (a lone last event past a jump does not). One event stamped 1e9 mid-log used to make
+every later event look older and cost 81 % of the log; now it costs itself.
 """
 from __future__ import annotations
 
@@ -14,31 +21,95 @@ from .source import Problems
 from .validate import DEFAULT_LIMITS, DuplicateFilter, EventLimits, event_problem, range_sigma_problem
 
 
+class TimeOrder:
+    """Events in, the ones in time order out (see the module's docstring)."""
+
+    def __init__(self, problems: Problems, max_jump_s: float, max_held: int):
+        self.problems, self.max_jump_s, self.max_held = problems, max_jump_s, max_held
+        self.last = -math.inf
+        self.held: list[Event] = []  # the events since a jump forward, while on probation
+
+    def push(self, ev: Event) -> tuple | list:
+        """The events ``ev`` releases, in order (none, itself, or a held run)."""
+        t = ev.t
+        if not self.held:
+            if t < self.last:
+                return self._backwards(ev, self.last)
+            if t - self.last > self.max_jump_s:  # also the first event: nothing before to check it
+                self.held = [ev]
+                return ()
+            self.last = t
+            return (ev,)
+        if t - self.held[-1].t > self.max_jump_s:  # a new jump: the run held so far had followers
+            out = self._release()
+            self.held = [ev]
+            return out
+        if t >= self.held[-1].t:
+            self.held.append(ev)
+            return self._release() if len(self.held) > self.max_held else ()
+        jumped = self.held[0].t
+        if t >= self.last and jumped - t > self.max_jump_s:
+            self._jump(self.held, t)  # ev goes on from before the jump: the jump was the bad stamp
+            self.held = []
+            return self.push(ev)
+        return self._backwards(ev, self.held[-1].t)
+
+    def flush(self) -> list:
+        """At the stream's end: a held run passes, except a lone event past the jump, which
+        nothing agrees with (one bad last stamp made "1000000000 s of data"); one event at most."""
+        if len(self.held) == 1 and self.last > -math.inf:
+            self._jump(self.held, self.last)
+            self.held = []
+        return self._release()
+
+    def _jump(self, dropped, ref: float) -> None:
+        for h in dropped:
+            self.problems.add("time jump", f"dropped an event at t={h.t:.6f} s, {h.t - ref:.6g} s ahead of "
+                              f"the events around it (input.max_time_jump_s = {self.max_jump_s:g})")
+
+    def _release(self) -> list:
+        out, self.held = self.held, []
+        if out:
+            self.last = out[-1].t
+        return out
+
+    def _backwards(self, ev: Event, last: float) -> tuple:
+        self.problems.add("time going backwards",
+                          f"dropped an event at t={ev.t:.6f} s, older than the last one at {last:.6f} s")
+        return ()
+
+
 def checked_events(events: Iterable[Event], problems: Problems,
                    limits: EventLimits | None = None, with_keys: bool = False) -> Iterator:
     """The events that pass; with ``with_keys``, (event, ``event_key(event)``) pairs (the
     runner hashes the stream by those keys, the duplicate check needs them too)."""
     limits = limits or DEFAULT_LIMITS
-    last_t = -math.inf
+    order = TimeOrder(problems, limits.max_time_jump_s, limits.max_time_jump_events)
     duplicates = DuplicateFilter()
-    for ev in events:
-        problem = event_problem(ev, limits)
-        if problem is not None:
-            problems.add(*problem)
-            continue
-        if ev.t < last_t:
-            problems.add("time going backwards",
-                         f"dropped an event at t={ev.t:.6f} s, older than the last one at {last_t:.6f} s")
-            continue
+
+    def passed(ev):
         key = event_key(ev) if with_keys or limits.drop_duplicates else None
         if limits.drop_duplicates and duplicates.seen(ev, key):
             problems.add("duplicate event", f"dropped an event repeated verbatim at t={ev.t:.6f} s "
                                             "(a doubled log line would count odometry twice)")
-            continue
+            return None
         if isinstance(ev, RangeEvent) and range_sigma_problem(ev, limits):
             problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f} (not a "
                          f"number >= input.min_range_sigma_m = {limits.min_range_sigma_m:g} m)")
             ev = RangeEvent(ev.t, ev.anchor, ev.range, None, ev.tag)
             key = event_key(ev) if with_keys else None
-        last_t = ev.t
-        yield (ev, key) if with_keys else ev
+        return (ev, key) if with_keys else ev
+
+    for ev in events:
+        problem = event_problem(ev, limits)
+        if problem is not None:
+            problems.add(*problem)
+            continue
+        for out in order.push(ev):
+            out = passed(out)
+            if out is not None:
+                yield out
+    for out in order.flush():
+        out = passed(out)
+        if out is not None:
+            yield out

@@ -29,6 +29,13 @@ class EventLimits:
         "one increment turning more than two full turns is a corrupt line (1e9 rad was taken)"))
     max_time_s: float = knob(1.0e10, lo=0.0, lo_open=True, why=(
         "stamps past year 2286 in Unix seconds are corrupt; their differences lose all precision"))
+    max_time_jump_s: float = knob(10.0, lo=0.0, lo_open=True, why=(
+        "a stamp more than this ahead of the last event is held until the next events agree "
+        "with it; if they go on from before it, it is dropped as a bad stamp: one event at "
+        "t = 1e9 mid-log made 81 % of the log look like time going backwards"))
+    max_time_jump_events: int = knob(16, lo=1, hi=100_000, why=(
+        "how many events after a jump forward are held (memory) before the jump counts as a real "
+        "gap; a burst of bad stamps longer than this is taken as the new time"))
     min_range_sigma_m: float = knob(1.0e-3, lo=0.0, why=(
         "a range's own stated sigma under 1 mm is no UWB, radio or acoustic ranger's: sigma 1e-6 "
         "on every range made both estimators reject them all, silently; such a sigma is ignored"))
@@ -43,7 +50,7 @@ DEFAULT_LIMITS = EventLimits()
 # What an estimator checks on its own: no plausibility limits, which are the stream's
 # ``[input]`` settings (the runner applies them) and which the estimator does not know.
 NO_LIMITS = EventLimits(max_range_m=math.inf, max_odom_distance_m=math.inf, max_odom_turn_rad=math.inf,
-                        max_time_s=math.inf, min_range_sigma_m=0.0, max_anchor_id_chars=1 << 62,
+                        max_time_s=math.inf, max_time_jump_s=math.inf, min_range_sigma_m=0.0, max_anchor_id_chars=1 << 62,
                         drop_duplicates=False)
 
 

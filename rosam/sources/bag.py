@@ -105,8 +105,10 @@ def _is_range_type(conn) -> bool:
 
 
 class BagSource(Source):
-    def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None, odom_from: str = "auto"):
+    def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None, odom_from: str = "auto",
+                 max_skew_s: float = 10.0):
         self.path = path
+        self._max_skew_s = max_skew_s
         self._odom_from = odom_from
         self._range_topic, self._odom_topic = range_topic, odom_topic
         with self._reader() as reader:
@@ -163,11 +165,27 @@ class BagSource(Source):
                         self.problems.add("undecodable message", f"{self.path}: {conn.topic} message skipped ({e})")
                         continue
                     if row is not None:
-                        out.append(row)
+                        out.append((*row, bag_ns * 1e-9))
             except Exception as e:  # a truncated bag: keep everything read before the damage
                 self.problems.add("truncated bag", f"{self.path}: reading stopped early ({e})")
+        out = self._stamps_agree(out)
         out.sort(key=lambda r: (r[0], r[1]))
-        return [ev for _, _, ev in out]
+        return [r[2] for r in out]
+
+    def _stamps_agree(self, rows: list) -> list:
+        """Rows whose header stamp is off the bag's receive time by more than the others' by
+        over ``input.max_time_jump_s`` are bad stamps, dropped: sorted by stamp, one stamp of
+        1e9 s went last and made "1000000000 s of data"."""
+        if len(rows) < 3:
+            return rows
+        lag = np.array([r[0] - r[3] for r in rows])
+        far = np.abs(lag - np.median(lag)) > self._max_skew_s
+        for r, bad in zip(rows, far):
+            if bad:
+                self.problems.add("bad header stamp", f"{self.path}: dropped a message stamped t={r[0]:.6f} s, "
+                                  f"{r[0] - r[3]:.6g} s off its bag time (the others: {np.median(lag):.6g} s; "
+                                  f"input.max_time_jump_s = {self._max_skew_s:g})")
+        return [r for r, bad in zip(rows, far) if not bad]
 
     def _event(self, conn, msg, bag_ns, odometry):
         """(t, order, event) or None for one message (odometry needs two to make an increment)."""
@@ -192,4 +210,6 @@ def open_bag(arg, options, config) -> Source:
     odom_from = options.get("odom_from", "auto")
     if odom_from not in ODOM_FROM:
         raise SourceError(f"bag option odom_from must be one of {', '.join(ODOM_FROM)}, got {odom_from!r}")
-    return BagSource(path, options.get("range_topic"), options.get("odom_topic"), odom_from)
+    limits = getattr(config, "input", None)
+    return BagSource(path, options.get("range_topic"), options.get("odom_topic"), odom_from,
+                     limits.max_time_jump_s if limits is not None else 10.0)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Iterable, TextIO
 
@@ -137,6 +138,7 @@ class LogSource(Source):
     def __init__(self, path: Path, meta: SourceMeta, first_line: int):
         super().__init__(meta)
         self.path = path
+        self.shown = path  # the name in messages (a pipe is read from its temp copy)
         self._first_line = first_line
 
     def __iter__(self):
@@ -151,7 +153,7 @@ class LogSource(Source):
                 except (ValueError, KeyError, TypeError) as e:
                     truncated = not line.endswith("\n")
                     what = "truncated last line" if truncated else "malformed line"
-                    self.problems.add(what, f"{self.path}:{lineno}: {what} skipped ({e})", fatal=not truncated)
+                    self.problems.add(what, f"{self.shown}:{lineno}: {what} skipped ({e})", fatal=not truncated)
                     continue
                 yield ev
 
@@ -175,17 +177,49 @@ def read_header(path: Path) -> tuple[dict, int]:
     return header, 2
 
 
+def spooled(path: Path):
+    """A pipe, FIFO or device read into an anonymous temp file: the readers open a log twice
+    (its header, then its events), and a second open of `<(cat log)` lost what the first had
+    buffered (62 of 2701 events). Returns (path to read, the temp file to keep open) or
+    (``path``, None) for a regular file. A FIFO without a writer blocks: that is said first."""
+    import shutil
+    import stat
+    import sys
+    import tempfile
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return path, None  # read_header says what is wrong
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return path, None
+    if stat.S_ISFIFO(mode) and not str(path).startswith("/dev/fd/") and not str(path).startswith("/proc/"):
+        print(f"rosam: waiting for a writer on FIFO {path} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    try:
+        with open(path, "rb") as src:
+            tmp = tempfile.TemporaryFile(prefix="rosam-log-")
+            shutil.copyfileobj(src, tmp, 1 << 20)
+    except OSError as e:
+        raise SourceError(f"cannot read log {path}: {e.strerror or e}") from None
+    tmp.flush()
+    return Path(f"/proc/self/fd/{tmp.fileno()}"), tmp
+
+
 def open_log(arg, options, config) -> Source:
-    path = Path(arg)
+    path, keep = spooled(Path(arg))
     header, first_line = read_header(path)
     fmt = header.get("format")
     if fmt == "rosam-recording":
         from rosam.replay import open_recording
 
-        return open_recording(path, header, config)
+        src = open_recording(path, header, config)
+        src._spool = keep  # the temp file lives as long as the source
+        return src
     if fmt != FORMAT:
         raise SourceError(f"{path}:1: unknown log format {fmt!r} (expected {FORMAT!r} or 'rosam-recording')")
     if header.get("version") not in READABLE_VERSIONS:
         raise SourceError(f"{path}:1: log version {header.get('version')!r} is not supported "
                           f"(this rosam reads {', '.join(map(str, READABLE_VERSIONS))})")
-    return LogSource(path, meta_from_json(header.get("meta", {}), f"{path}:1"), first_line)
+    src = LogSource(path, meta_from_json(header.get("meta", {}), f"{arg}:1"), first_line)
+    src._spool, src.shown = keep, Path(arg)
+    return src
