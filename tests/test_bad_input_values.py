@@ -164,3 +164,48 @@ def test_a_short_dwm1001_capture_refines_without_an_internal_error(capsys, tmp_p
     assert rc == 0 and "internal error" not in err, err
     m = metrics(tmp_path / "o")
     assert m["events"] == 36 and m["estimators"]["rosam"]["internal_errors"] == 0
+
+
+def test_9999_m_ranges_among_3_m_ones_are_dropped_as_jumps(capsys, sim_log, tmp_path):
+    n = []
+
+    def far(i, r):
+        if r["type"] == "range" and i % 20 == 0:
+            r["range"] = 9999.0
+            n.append(i)
+        return r
+
+    log = edited(sim_log, tmp_path / "far.jsonl", far)
+    rc, _, err = run(capsys, "run", f"log:{log}", "-e", "rosam,ekf", "--out", tmp_path / "o")
+    assert rc == 0 and "range jump" in err and "input.max_range_step_m" in err, err
+    m = metrics(tmp_path / "o")
+    assert m["input_problems"] == {"range jump": len(n)}
+    for name, e in m["estimators"].items():
+        assert e["ranges_used"] > 800 and e["ate_final_m"] < 0.1, name
+
+
+def test_a_range_that_stays_at_its_new_distance_is_taken_after_three():
+    from rosam.core.events import RangeEvent
+    from rosam.core.source import Problems
+    from rosam.core.stream import checked_events
+
+    rs = [3.0, 3.0, 500.0, 500.0, 500.0, 500.0]
+    p = Problems()
+    kept = [e.range for e in checked_events([RangeEvent(0.01 * i, "a", r) for i, r in enumerate(rs)], p)]
+    assert kept == [3.0, 3.0, 500.0, 500.0] and p.as_dict() == {"range jump": 2}
+
+
+def test_a_pyfg_vertex_repeated_with_another_value_is_reported_and_the_first_kept(capsys, tmp_path):
+    f = tmp_path / "g.pyfg"
+    f.write_text("VERTEX_SE2 0 A0 0 0 0\nVERTEX_SE2 0 A1 1 0 0\nVERTEX_SE2 0 A1 7 7 0\nVERTEX_SE2 0 A2 2 0 0\n"
+                 "VERTEX_XY L0 5 5\nVERTEX_XY L0 5 5\n"
+                 "EDGE_SE2 0 A0 A1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 0 A1 A2 1 0 0 1 0 0 1 0 1\n"
+                 "EDGE_RANGE 0 A1 L0 5.6 0.01\nEDGE_RANGE 0 A2 L0 5.8 0.01\n")
+    from rosam.config import Config
+    from rosam.sources import open_source
+
+    src = open_source(f"pyfg:{f}", Config())
+    list(src)
+    assert src.problems.as_dict() == {"conflicting repeated vertex": 1}
+    assert "A1 given again" in src.problems.messages[0]
+    assert src.meta.ground_truth.trajectory.poses[1].tolist() == [1.0, 0.0, 0.0]

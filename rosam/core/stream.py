@@ -1,8 +1,9 @@
 """The one guard between a source and the estimators: drops bad events, counts them.
 
 Every source's events pass through ``checked_events`` (in the runner, the live loop, export
-and calibrate), so a NaN, an implausible value (``rosam.core.validate``), a bad stamp or an
-event repeated verbatim is handled in one place whatever the source.
+and calibrate), so a NaN, an implausible value (``rosam.core.validate``), a bad stamp, a range
+that jumps (``RangeSteps``) or an event repeated verbatim is handled in one place whatever
+the source.
 
 Time order: an event older than the last one passed is dropped ("time going backwards").
 A jump forward of more than ``input.max_time_jump_s`` is held on probation: if an event then
@@ -79,6 +80,44 @@ class TimeOrder:
         return ()
 
 
+class RangeSteps:
+    """Ranges to one anchor cannot change faster than anything moves: a range further from
+    the anchor's last accepted one than ``input.max_range_step_m`` plus
+    ``input.max_range_rate_mps`` per second since is a corrupt reading ("range jump"); 9999 m
+    among 3 m ranges, under max_range_m, were taken. Three such ranges in a row that agree with
+    each other are the anchor's new distance (a wrong first range, a moved anchor): they pass."""
+
+    AGREE = 3
+
+    def __init__(self, problems: Problems, step_m: float, rate_mps: float):
+        self.problems, self.step_m, self.rate_mps = problems, step_m, rate_mps
+        self.last: dict = {}  # (tag, anchor) -> (t, range) last accepted
+        self.pending: dict = {}  # (tag, anchor) -> (t, range, count) jumped ranges that agree
+
+    def ok(self, ev: RangeEvent) -> bool:
+        key = (ev.tag, ev.anchor)
+        last = self.last.get(key)
+        if last is None or self._near(last, ev):
+            self.last[key] = (ev.t, ev.range)
+            self.pending.pop(key, None)
+            return True
+        p = self.pending.get(key)
+        n = p[2] + 1 if p is not None and self._near(p, ev) else 1
+        if n >= self.AGREE:
+            self.last[key] = (ev.t, ev.range)
+            del self.pending[key]
+            return True
+        self.pending[key] = (ev.t, ev.range, n)
+        self.problems.add("range jump", f"dropped range {ev.range:g} m to anchor {ev.anchor} at t={ev.t:.3f}: "
+                          f"{abs(ev.range - last[1]):g} m from its last ({last[1]:g} m, {ev.t - last[0]:.3g} s "
+                          f"before; input.max_range_step_m = {self.step_m:g}, max_range_rate_mps = "
+                          f"{self.rate_mps:g})")
+        return False
+
+    def _near(self, ref, ev: RangeEvent) -> bool:
+        return abs(ev.range - ref[1]) <= self.step_m + self.rate_mps * (ev.t - ref[0])
+
+
 def checked_events(events: Iterable[Event], problems: Problems,
                    limits: EventLimits | None = None, with_keys: bool = False) -> Iterator:
     """The events that pass; with ``with_keys``, (event, ``event_key(event)``) pairs (the
@@ -86,12 +125,15 @@ def checked_events(events: Iterable[Event], problems: Problems,
     limits = limits or DEFAULT_LIMITS
     order = TimeOrder(problems, limits.max_time_jump_s, limits.max_time_jump_events)
     duplicates = DuplicateFilter()
+    steps = RangeSteps(problems, limits.max_range_step_m, limits.max_range_rate_mps)
 
     def passed(ev):
         key = event_key(ev) if with_keys or limits.drop_duplicates else None
         if limits.drop_duplicates and duplicates.seen(ev, key):
             problems.add("duplicate event", f"dropped an event repeated verbatim at t={ev.t:.6f} s "
                                             "(a doubled log line would count odometry twice)")
+            return None
+        if isinstance(ev, RangeEvent) and not steps.ok(ev):
             return None
         if isinstance(ev, RangeEvent) and range_sigma_problem(ev, limits):
             problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f} (not a "

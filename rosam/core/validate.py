@@ -23,6 +23,12 @@ class EventLimits:
     max_range_m: float = knob(1.0e4, lo=0.0, lo_open=True, why=(
         "a range over 10 km is no UWB, radio or acoustic beacon's; 1e6 m ranges made both "
         "estimators reject every range silently"))
+    max_range_step_m: float = knob(100.0, lo=0.0, lo_open=True, why=(
+        "a range further than this (plus max_range_rate_mps per second) from its anchor's last "
+        "one is a corrupt reading, not NLOS (metres of bias): 9999 m ranges among 3 m ones were "
+        "all taken"))
+    max_range_rate_mps: float = knob(50.0, lo=0.0, why=(
+        "how fast a range to one anchor may change (m/s): faster than any robot here moves"))
     max_odom_distance_m: float = knob(100.0, lo=0.0, lo_open=True, why=(
         "one odometry increment longer than 100 m is a corrupt line, not a wheel"))
     max_odom_turn_rad: float = knob(4.0 * math.pi, lo=0.0, lo_open=True, why=(
@@ -49,7 +55,7 @@ class EventLimits:
 DEFAULT_LIMITS = EventLimits()
 # What an estimator checks on its own: no plausibility limits, which are the stream's
 # ``[input]`` settings (the runner applies them) and which the estimator does not know.
-NO_LIMITS = EventLimits(max_range_m=math.inf, max_odom_distance_m=math.inf, max_odom_turn_rad=math.inf,
+NO_LIMITS = EventLimits(max_range_m=math.inf, max_range_step_m=math.inf, max_odom_distance_m=math.inf, max_odom_turn_rad=math.inf,
                         max_time_s=math.inf, max_time_jump_s=math.inf, min_range_sigma_m=0.0, max_anchor_id_chars=1 << 62,
                         drop_duplicates=False)
 

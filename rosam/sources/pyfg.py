@@ -116,18 +116,29 @@ def _floats(vals) -> list[float]:
     return out
 
 
+def _once(g: _Graph, table: dict, name: str, value: tuple, where: str, tag: str) -> None:
+    """A vertex or prior given again: the first copy stands, and another value is reported
+    (the later copy used to win silently); an identical repeat is harmless."""
+    old = table.get(name)
+    if old is None:
+        table[name] = value
+    elif old != value:
+        g.problems.append(("conflicting repeated vertex", f"{where}: {tag} {name} given again with other "
+                           f"values {value} (first: {old}); the first kept", False))
+
+
 def _add(g: _Graph, where: str, lineno: int, tag: str, f: list[str]) -> None:
     if tag == "VERTEX_SE2":
         t, x, y, th = _floats([f[0]] + f[2:])
-        g.poses[f[1]] = (t, x, y, th)
+        _once(g, g.poses, f[1], (t, x, y, th), where, tag)
         g.robot_seen(f[1])
     elif tag == "VERTEX_XY":
-        g.landmarks[f[0]] = tuple(_floats(f[1:]))
+        _once(g, g.landmarks, f[0], tuple(_floats(f[1:])), where, tag)
     elif tag == "VERTEX_SE2:PRIOR":
-        g.pose_priors[f[1]] = tuple(_floats(f[2:5]))
+        _once(g, g.pose_priors, f[1], tuple(_floats(f[2:5])), where, tag)
     elif tag == "VERTEX_XY:PRIOR":
         x, y, cxx, _cxy, cyy = _floats(f[2:])
-        g.anchor_priors[f[1]] = (x, y, math.sqrt(max(0.0, 0.5 * (cxx + cyy))))
+        _once(g, g.anchor_priors, f[1], (x, y, math.sqrt(max(0.0, 0.5 * (cxx + cyy)))), where, tag)
     elif tag == "EDGE_SE2":
         vals = _floats([f[0]] + f[3:])
         g.edges.append((lineno, vals[0], f[1], f[2], tuple(vals[1:4]), upper_to_matrix(vals[4:])))
