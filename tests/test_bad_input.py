@@ -136,7 +136,7 @@ def test_non_finite_values_never_reach_metrics_json(capsys, sim_log, tmp_path):
 
     log = edited_log(sim_log, tmp_path / "big.jsonl", edit)
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[input]\nmax_range_m = 1e301\n")
+    cfg.write_text("[input]\nmax_range_m = 1e301\nmax_range_step_m = 1e301\n")  # both limits lifted
     rc, _, err = run(capsys, "run", f"log:{log}", "-e", "rosam", "--config", cfg, "--out", tmp_path / "o",
                      "--no-progress")
     assert rc == 0, err
