@@ -114,8 +114,8 @@ def main(args) -> int:
     except BaseException:
         ports.close()
         raise
-    run_live(opts, config, stop, ports=ports)
-    return 0
+    bank = run_live(opts, config, stop, ports=ports)
+    return 2 if bank.failures else 0  # the recording or a TUM file could not be written
 
 
 def _light_live(config_path: str | None = None):

@@ -158,6 +158,7 @@ class EstimatorBank:
         self.latencies: dict[str, list[float]] = {n: [] for n in names}
         self.poses: list[dict] = []
         self.keep_poses = out is None
+        self.failures: list[str] = []  # what could not be written (a TUM, the recording)
 
     def start(self, anchors: list[KnownAnchor]) -> None:
         ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False)
@@ -195,10 +196,26 @@ class EstimatorBank:
                 log(f"{name}: could not finish: {e}")
                 continue
             if tum_base is not None:
-                path = tum_base.parent / f"{tum_base.name}.{name}.tum"
-                write_tum(path, traj)
-                written[name] = path
+                path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{name}.tum", traj, log)
+                if path is None:
+                    self.failures.append(name)
+                else:
+                    written[name] = path
         return written
+
+
+def write_tum_somewhere(path: Path, traj, log) -> Path | None:
+    """``path``, or, when its disk cannot take it (the recording filled it), the same name in
+    the temp folder: the trajectories are written whatever the recording's disk did."""
+    import tempfile
+
+    for where in (path, Path(tempfile.gettempdir()) / path.name):
+        try:
+            write_tum(where, traj)
+            return where
+        except OSError as e:
+            log(f"cannot write {where}: {e.strerror or e}")
+    return None
 
 
 def check_estimators(names: list[str]) -> None:
@@ -243,7 +260,7 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         if opts.record:
             binary = None if opts.device_format == AUTO else make_parser(opts.device_format).binary
             recorder = RecordingWriter(opts.record, opts.device_format, binary, live, opts.port,
-                                       opts.odom_port, opts.anchors, opts.start_pose)
+                                       opts.odom_port, opts.anchors, opts.start_pose, notice=log)
         viewer = make_viewer(opts.viewer, live, opts.estimators, opts.viewer_host, opts.gt, err)
     except BaseException:
         ports.close()
@@ -263,6 +280,8 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         _drain(q, bank, decoder, log)
         if recorder is not None:
             recorder.close()
+            if recorder.failed:
+                bank.failures.append(f"recording ({recorder.failed})")
         tum_base = _tum_base(opts)
         written = bank.finish(tum_base, log)
         viewer.close()

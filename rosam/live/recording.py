@@ -40,13 +40,20 @@ def _dumps(obj) -> str:
 
 class RecordingWriter:
     """Appends chunks to a recording; every line is flushed (not fsynced: a process crash
-    loses nothing, a power cut may lose the OS buffer)."""
+    loses nothing, a power cut may lose the OS buffer).
+
+    A write that fails (the disk full, a quota, a file-size limit) stops the recording, not
+    the run: ``notice`` says so at once, ``failed`` keeps why, and estimation goes on; the
+    recording keeps every line written before. (The reader thread used to die of it, poses
+    froze, and Ctrl-C gave exit 1 and no TUM.)"""
 
     def __init__(self, path: str | Path, device_format: str, binary: bool | None, live: LiveConfig,
                  port: str | None = None, odom_port: str | None = None,
-                 file_anchors: list[KnownAnchor] = (), start_pose=None):
+                 file_anchors: list[KnownAnchor] = (), start_pose=None, notice=None):
         self.path = Path(path)
         self.binary = binary
+        self.notice = notice or (lambda msg: None)
+        self.failed: str | None = None
         try:
             self._f = open(self.path, "a", encoding="ascii")
         except OSError as e:
@@ -59,6 +66,8 @@ class RecordingWriter:
             "start_pose": list(start_pose) if start_pose is not None else None,
             "live": dataclasses.asdict(live),
         })
+        if self.failed:
+            raise RosamError(f"cannot write recording {path}: {self.failed}")
 
     def chunk(self, t: float, port: str, data: bytes) -> None:
         binary = _is_binary(data) if self.binary is None else self.binary  # None: format not known yet
@@ -73,14 +82,30 @@ class RecordingWriter:
     def _write(self, obj) -> None:
         if self._f.closed:
             return
-        self._f.write(_dumps(obj) + "\n")
-        self._f.flush()
+        try:
+            self._f.write(_dumps(obj) + "\n")
+            self._f.flush()
+        except OSError as e:
+            self._stop(e)
+            return
         self.lines += 1
+
+    def _stop(self, e: OSError) -> None:
+        self.failed = e.strerror or str(e)
+        try:
+            self._f.close()  # flushes again, fails again, but closes
+        except OSError:
+            pass
+        self.notice(f"recording {self.path} stopped after {self.lines} lines: {self.failed}; "
+                    "estimation goes on, the trajectories are written at the end")
 
     def close(self) -> None:
         if not self._f.closed:
-            self._f.flush()
-            self._f.close()
+            try:
+                self._f.flush()
+                self._f.close()
+            except OSError as e:
+                self._stop(e)
 
 
 def _is_binary(data: bytes) -> bool:
