@@ -22,7 +22,27 @@ from typing import Callable, Iterator
 
 from rosam.core.errors import RosamError
 
-SCHEDULERS = "processes, dask or tcp://HOST:PORT"
+SCHEDULERS = "processes, dask, tcp://HOST:PORT or tls://HOST:PORT"
+
+
+def warn_plain_tcp(address: str, err=None) -> bool:
+    """A ``tcp://`` scheduler that is not on this machine: whoever reaches it can run code on
+    its workers and read the tasks. Said on stderr; TLS (``tls://`` with distributed's security
+    settings, see the README) is the answer. True when warned."""
+    import sys
+    from urllib.parse import urlsplit
+
+    from rosam.live.viewer_server import is_loopback
+
+    if not address.startswith("tcp://"):
+        return False
+    host = urlsplit(address).hostname or ""
+    if is_loopback(host):
+        return False
+    print(f"rosam: warning: the Dask scheduler {address} is reached over plain tcp:// (no TLS): anyone who "
+          "can reach it can run code on its workers; use tls:// with distributed's security settings "
+          "(README: On a cluster)", file=err or sys.stderr, flush=True)
+    return True
 
 
 def _single_threaded_worker() -> None:
@@ -49,16 +69,23 @@ class Pool:
         if self.scheduler == "processes":
             return cf.ProcessPoolExecutor(max_workers=self.workers, initializer=_single_threaded_worker,
                                           mp_context=multiprocessing.get_context("forkserver"))
-        if self.scheduler == "dask" or self.scheduler.startswith("tcp://"):
+        if self.scheduler == "dask" or self.scheduler.startswith(("tcp://", "tls://")):
             try:
                 from distributed import Client, LocalCluster
             except ImportError:
                 raise RosamError("--scheduler dask needs dask.distributed: pip install 'rosam[bench]'") from None
             if self.scheduler == "dask":
+                # Loopback only, and no dashboard: dashboard_address=None alone still started the
+                # scheduler's HTTP server on 8787; any local client of a reachable scheduler can
+                # run code on its workers.
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.ERROR)
+                                            host="127.0.0.1", dashboard_address=None,
+                                            scheduler_kwargs={"dashboard": False,
+                                                              "dashboard_address": "127.0.0.1:0"},
+                                            silence_logs=logging.ERROR)
                 self.client = Client(self.cluster)
             else:
+                warn_plain_tcp(self.scheduler)
                 try:
                     self.client = Client(self.scheduler, timeout="10s")
                 except OSError as e:

@@ -9,7 +9,8 @@ def add_scheduler_options(p) -> None:
     """Options shared by `bench` and `tune`."""
     p.add_argument("--scheduler", default="processes", metavar="WHERE",
                    help="processes (a local process pool, default), dask (a local Dask cluster) "
-                        "or tcp://HOST:PORT (an existing Dask scheduler)")
+                        "or tcp://HOST:PORT / tls://HOST:PORT (an existing Dask scheduler; tls:// with "
+                        "distributed's security settings off this machine)")
     p.add_argument("--workers", type=int, metavar="N",
                    help="workers of the local pool or cluster (default: one per core)")
     p.add_argument("--seeds", type=int, metavar="N", help="run each sim over seeds 0..N-1")
