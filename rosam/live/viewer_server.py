@@ -5,14 +5,18 @@ either: both listen on 0.0.0.0, so anyone on the network could watch the robot. 
 recording's sink is a ``rr.GrpcServerSink(bind_ip=host)`` and the web viewer's static files
 are served by the ``rerun`` binary shipped in the wheel, ``rerun --serve-web --bind host``,
 given the gRPC address (with a URL it serves the viewer only, no second log server). Both
-listen on 127.0.0.1 unless ``--viewer-host`` asks for more, which is said on stderr.
+listen on 127.0.0.1 unless ``--viewer-host`` asks for more, which is said on stderr. A port
+already taken is an error before anything starts, and the file server is tied to rosam's life
+(a parent-death signal), so a SIGKILLed `rosam live` leaves nothing listening.
 """
 from __future__ import annotations
 
 import atexit
 import ipaddress
+import os
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,20 +81,62 @@ def serve_web(rr, rec, host: str, grpc_port: int, web_port: int, memory_limit: s
     if not is_loopback(host):
         print(f"rosam live: warning: the viewer listens on {host}: anyone who can reach this machine there "
               "can watch the robot (default 127.0.0.1)", file=err, flush=True)
+    for port, what, key in ((grpc_port, "log server", "viewer_grpc_port"), (web_port, "web viewer", "viewer_web_port")):
+        taken = port_taken(host, port)
+        if taken:  # else the URL printed would serve the other program's page
+            raise RosamError(f"the viewer's {what} port {port} on {host} is in use by another program ({taken}); "
+                             f"free it or set [live] {key} to another port")
     sink = rr.GrpcServerSink(bind_ip=host, port=grpc_port, server_memory_limit=memory_limit)
     rec.set_sinks(sink, default_blueprint=default_blueprint)
     name = url_host(reachable_name(host))
     grpc_uri = f"rerun+http://{name}:{grpc_port}/proxy"
     cmd = [str(rerun_binary()), "--serve-web", "--bind", host, "--web-viewer-port", str(web_port), grpc_uri]
     try:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(tied_to_us(cmd), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
     except OSError as e:
         raise RosamError(f"cannot start the web viewer ({cmd[0]}): {e.strerror}") from None
     viewer = WebViewer(f"http://{name}:{web_port}/?url={quote(grpc_uri, safe='')}", grpc_uri, proc)
     atexit.register(viewer.close)  # never leave the file server behind, whatever stops us
     if not _wait_listening("127.0.0.1" if host in ("0.0.0.0", "::") else host, web_port, proc):  # noqa: S104
+        if proc.poll() is not None:
+            raise RosamError(f"the web viewer ({cmd[0]}) exited at start with status {proc.returncode} "
+                             f"(port {web_port} taken meanwhile?)")
         print(f"rosam live: warning: the web viewer is not answering on port {web_port} yet", file=err, flush=True)
     return viewer
+
+
+def port_taken(host: str, port: int) -> str | None:
+    """Why ``port`` cannot be ours on ``host`` (it is bound already), or None."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT is free
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            return e.strerror or str(e)
+    return None
+
+
+# Run in the child before it becomes the rerun binary: the kernel sends it SIGTERM when rosam
+# dies, even by SIGKILL (atexit does not run then, and the file server kept listening). The
+# parent-death signal survives exec; if rosam died before it was set, the child just exits.
+_TIE = ("import ctypes, os, signal, sys\n"
+        "try:\n"
+        "    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG\n"
+        "except (OSError, AttributeError):\n"
+        "    pass  # not Linux: atexit is all there is\n"
+        "if os.getppid() != int(sys.argv[1]):\n"
+        "    sys.exit(0)\n"
+        "os.execv(sys.argv[2], sys.argv[2:])\n")
+
+
+def tied_to_us(cmd: list[str]) -> list[str]:
+    """``cmd`` started so that it ends when this process does (a small exec wrapper rather than
+    ``preexec_fn``, which is not safe with the reader threads running)."""
+    if not sys.platform.startswith("linux"):
+        return cmd
+    return [sys.executable, "-c", _TIE, str(os.getpid()), *cmd]
 
 
 def _wait_listening(host: str, port: int, proc, timeout_s: float = 10.0) -> bool:
