@@ -323,13 +323,13 @@ def test_ctrl_c_or_sigterm_in_run_keeps_what_was_read(tmp_path, sig):
     p = subprocess.Popen([sys.executable, "-m", "rosam", "run", "sim:long", "-e", "ekf", "--out", str(out),
                           "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300
         while not any(x.name.startswith(".o.") for x in tmp_path.iterdir()):  # the run has started
             assert time.monotonic() < deadline and p.poll() is None
             time.sleep(0.05)
         time.sleep(1.5)
         p.send_signal(getattr(signal, sig))
-        stdout, stderr = p.communicate(timeout=60)
+        stdout, stderr = p.communicate(timeout=600)
     finally:
         if p.poll() is None:
             p.kill()

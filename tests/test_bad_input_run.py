@@ -42,7 +42,7 @@ class Broken(DeadReckoning):
 
 
 class Stalling(DeadReckoning):
-    """One process() call takes 0.3 s, the rest microseconds."""
+    """One process() call takes 2 s, the rest microseconds (a loaded machine stalls them by far less)."""
 
     name = "stalling"
 
@@ -53,7 +53,7 @@ class Stalling(DeadReckoning):
     def process(self, event):
         self.n += 1
         if self.n == 50:
-            time.sleep(0.3)
+            time.sleep(2.0)
         super().process(event)
 
 
@@ -105,13 +105,13 @@ def test_internal_errors_are_counted_shown_and_in_metrics(capsys, tmp_path, fake
 
 def test_a_stall_is_flagged_beside_p99(capsys, tmp_path, fakes):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[run]\nstall_s = 0.1\n")
+    cfg.write_text("[run]\nstall_s = 1.0\n")
     rc, out, err = _run(capsys, "run", SIM, "-e", "stalling", "--config", cfg, "--out", tmp_path / "o", "--no-progress")
     assert rc == 0, err
     assert "max ms" in out and "STALL" in out
     assert "1 process() call(s) over run.stall_s" in err and "hides it" in err
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())["estimators"]["stalling"]
-    assert m["stalls"] == 1 and m["latency_ms"]["max"] >= 300 and m["latency_ms"]["p99"] < 100
+    assert m["stalls"] == 1 and m["latency_ms"]["max"] >= 2000 and m["latency_ms"]["p99"] < 1000
 
 
 def test_overconfident_anchor_is_warned(capsys, tmp_path, fakes):

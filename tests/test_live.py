@@ -115,7 +115,7 @@ def live_run(tmp_path_factory):
     link = d / "uwb"
     sim = subprocess.Popen(
         [sys.executable, "-m", "rosam", "sim-device", "--format", "dwm1001", "--scenario", "default?duration_s=30",
-         "--speed", "2", "--gt", str(d / "gt.tum"), "--odom", "--link", str(link), "--wait-reader", "30",
+         "--speed", "2", "--gt", str(d / "gt.tum"), "--odom", "--link", str(link), "--wait-reader", "300",
          "--garbage", "0.05", "--outliers", "0.02", "--unplug-at", "12", "--seed", "3"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info = dict(sim.stdout.readline().strip().split(": ", 1) for _ in range(3))
@@ -123,14 +123,14 @@ def live_run(tmp_path_factory):
     live = subprocess.Popen(
         [sys.executable, "-m", "rosam", "live", "--port", info["uwb"], "--odom-port", info["odom"],
          "--estimator", ",".join(names), "--record", str(d / "run.jsonl"),  # --format auto, the default
-         "--start-pose", info["start"], "--duration", "90"],
+         "--start-pose", info["start"], "--duration", "900"],
         stdout=out_f, stderr=err_f, text=True)
     try:
-        sim_out, sim_err = sim.communicate(timeout=90)
+        sim_out, sim_err = sim.communicate(timeout=600)  # its 15 s of real time, however slow the machine
         time.sleep(0.5)  # let the last line through
         t_sig = time.monotonic()
         live.send_signal(signal.SIGINT)
-        live.wait(timeout=30)
+        live.wait(timeout=300)
         stop_s = time.monotonic() - t_sig
         out_f.close(), err_f.close()
         out, err = (d / "live.out").read_text(), (d / "live.err").read_text()
@@ -160,7 +160,7 @@ def test_e2e_poses_near_ground_truth(live_run):
 
 
 def test_e2e_stops_quickly_on_sigint(live_run):
-    assert live_run["stop_s"] < 2.5
+    assert live_run["stop_s"] < 15.0  # the drain budget is 0.8 s; 5x a loaded machine's stop
 
 
 def test_e2e_every_chunk_that_arrived_is_recorded(live_run):

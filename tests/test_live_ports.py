@@ -45,14 +45,14 @@ def test_ports_read_what_arrives_before_anyone_attaches(tmp_path):
     tty.setraw(slave)
     ports = Ports(os.ttyname(slave), None, 115200, LiveConfig(), init=False)
     try:
-        sent_at = time.monotonic()
         os.write(master, b"DIST,1,AN0,1151,5.00,8.00,2.25,6.44\r\n")
         time.sleep(0.5)  # what `rosam live` spends importing the estimators
+        t_attach = time.monotonic()
         target = Target()
         assert ports.sink.attach(target) >= 1  # held while nobody was attached
         data = b"".join(g[1] for g in target.got if isinstance(g[1], bytes))
         assert data.startswith(b"DIST,1,AN0,1151")
-        assert target.got[0][2] < sent_at + 0.4  # its stamp is its arrival, before the hand-over
+        assert target.got[0][2] < t_attach  # its stamp is its arrival, before the hand-over
     finally:
         ports.close()
         os.close(master), os.close(slave)

@@ -35,7 +35,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium (`.ci/run`
 SIZE = (800, 500)  # small enough for software rendering to keep up (at 1600x1000 it falls behind)
 # Real time until the view shows every estimator: ~15 s on an idle 2-core machine; with the
 # machine shared by a dozen busy processes the browser's software rendering needed ~55 s.
-RENDER_WAIT_S = 90.0
+RENDER_WAIT_S = 600.0  # a bound, not a wait: the loop ends at the first rendered frame
 SHOTS = Path(os.environ.get("ROSAM_SCREENSHOTS", tempfile.gettempdir())) / "rosam-viewer-shots"
 HUE = {"rosam": 205.0, "ekf": 28.0, "deadreckoning": 120.0}  # degrees, the palette's colours
 # The map is the left 3/5 of the viewport; this crop keeps rerun's own (blue) buttons out.
@@ -54,7 +54,7 @@ class Chromium:
              "--remote-debugging-port=0", f"--user-data-dir={self.dir}", "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         port_file = Path(self.dir) / "DevToolsActivePort"
-        end = time.monotonic() + 30
+        end = time.monotonic() + 300
         while not (port_file.exists() and len(port_file.read_text().splitlines()) >= 2):
             if time.monotonic() > end or self.proc.poll() is not None:
                 raise RuntimeError("chromium did not open its DevTools port")
@@ -62,14 +62,14 @@ class Chromium:
         port = int(port_file.read_text().splitlines()[0])
         pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10))
         ws_url = next(p["webSocketDebuggerUrl"] for p in pages if p["type"] == "page")
-        self.ws = websocket.create_connection(ws_url, suppress_origin=True, timeout=30)
+        self.ws = websocket.create_connection(ws_url, suppress_origin=True, timeout=300)
         self.n, self.events = 0, []
         for domain in ("Runtime", "Log", "Page"):
             self.call(f"{domain}.enable")
 
     def call(self, method: str, **params):
         self.n += 1
-        self.ws.settimeout(30)
+        self.ws.settimeout(300)
         self.ws.send(json.dumps({"id": self.n, "method": method, "params": params}))
         while True:
             msg = json.loads(self.ws.recv())
@@ -226,7 +226,7 @@ def live_viewer(tmp_path_factory):
     cfg = tmp / "live.toml"
     cfg.write_text(f"[live]\nviewer_grpc_port = {free_port()}\nviewer_web_port = {free_port()}\n")
     dev = _rosam("sim-device", "--format", "dwm1001", "--scenario", "default?duration_s=120", "--odom",
-                 "--wait-reader", "30", stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+                 "--wait-reader", "300", stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     ports = dict(dev.stdout.readline().strip().split(": ", 1) for _ in range(2))
     live = _rosam("live", "--port", ports["uwb"], "--format", "dwm1001", "--odom-port", ports["odom"],
                   "--viewer", "web", "--config", str(cfg), "--tum-dir", str(tmp),
@@ -242,7 +242,7 @@ def live_viewer(tmp_path_factory):
                 found["url"] = m.group(1)
 
     threading.Thread(target=read_stderr, daemon=True).start()
-    end = time.monotonic() + 30
+    end = time.monotonic() + 300
     while "url" not in found and time.monotonic() < end and live.poll() is None:
         time.sleep(0.1)
     try:

@@ -83,7 +83,10 @@ def _progress_bar(total: int, initial: int, enabled: bool):
 
 
 def run_tasks(tasks: list[Task], pool: Pool, cache: Cache | None = None, progress: bool = False,
-              task_fn: Callable = run_task, version: str | None = None) -> BenchResult:
+              task_fn: Callable = run_task, version: str | None = None,
+              on_row: Callable[[dict, int, int], None] | None = None) -> BenchResult:
+    """Every task once (the cache's rows reused); ``on_row(row, done, total)`` after each task
+    that ran, for callers that say what they do where a progress bar cannot show (a test run)."""
     t0 = time.perf_counter()
     version = version or code_version()
     cache = cache or Cache(None)
@@ -113,6 +116,8 @@ def run_tasks(tasks: list[Task], pool: Pool, cache: Cache | None = None, progres
             rows[i] = make_row(tasks[i], result, probe)
             cache.put(key, rows[i])
             bar.update(1)
+            if on_row is not None:
+                on_row(rows[i], len(rows), len(tasks))
     finally:
         bar.close()
     return BenchResult([rows[i] for i in range(len(tasks))], pool.scheduler, pool.workers, version,

@@ -71,8 +71,8 @@ def meta_from_json(d: dict, where: str) -> SourceMeta:
             ground_truth=truth,
             description=str(d.get("description", "")),
         )
-    except (KeyError, TypeError, ValueError) as e:
-        raise SourceError(f"{where}: malformed header metadata ({e})") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:  # IndexError: an anchor []
+        raise SourceError(f"{where}: malformed header metadata ({type(e).__name__}: {e})") from None
 
 
 def event_to_json(ev: Event) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from pathlib import Path
 
 THRESHOLDS = Path(__file__).with_name("thresholds.toml")
@@ -56,9 +57,10 @@ WORKERS = int(os.environ.get("ROSAM_TEST_WORKERS", "0")) or None
 _MEASURED: dict[tuple[str, tuple[str, ...]], dict[str, dict[str, float]] | Exception] = {}
 
 
-def measure_many(specs: list[str], names: tuple[str, ...], workers: int | None = WORKERS) -> None:
+def measure_many(specs: list[str], names: tuple[str, ...], workers: int | None = WORKERS, say=None) -> None:
     """Run every (case, estimator) not yet measured as one task of rosam.bench on a process
-    pool; the figures are kept for ``measure``, which raises for a case whose task failed."""
+    pool; the figures are kept for ``measure``, which raises for a case whose task failed.
+    ``say(line)``: one line per task done (minutes of measuring must not look like a hang)."""
     from rosam.bench.pool import Pool
     from rosam.bench.run import run_tasks
     from rosam.bench.task import Task
@@ -69,8 +71,17 @@ def measure_many(specs: list[str], names: tuple[str, ...], workers: int | None =
         return
     config = load_config(None)
     tasks = [Task(spec, name, config) for spec in todo for name in names]
+    t0 = time.monotonic()
+
+    def done(row, n, total):
+        if say is not None:
+            say(f"regression: {n}/{total} measured ({row['estimator']} on {row['source']}"
+                f"{', failed' if row['error'] else ''}; {time.monotonic() - t0:.0f} s so far)")
+
+    if say is not None:
+        say(f"regression: measuring {len(tasks)} (case, estimator) tasks before the first check")
     with Pool("processes", workers) as pool:
-        rows = run_tasks(tasks, pool).rows
+        rows = run_tasks(tasks, pool, on_row=done).rows
     for spec in todo:
         mine = [r for r in rows if r["source"] == spec]
         errors = [f"{r['estimator']} on {spec}: {r['error']}" for r in mine if r["error"]]

@@ -28,7 +28,23 @@ def _measure_selected_cases(request):
              if item.module is request.module and hasattr(item, "callspec")
              and item.callspec.params.get("est") in AVAILABLE]
     if cases:
-        regression.measure_many(cases, tuple(AVAILABLE))
+        regression.measure_many(cases, tuple(AVAILABLE), say=_terminal_line(request.config))
+
+
+def _terminal_line(config):
+    """A line on the terminal while the fixture measures, past pytest's output capture."""
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
+    capture = config.pluginmanager.get_plugin("capturemanager")
+    if reporter is None:
+        return None
+
+    def say(line: str) -> None:
+        if capture is not None:
+            with capture.global_and_fixture_disabled():
+                reporter.write_line(line)
+        else:
+            reporter.write_line(line)
+    return say
 
 
 @pytest.mark.parametrize("case,est", [_case_param(c, e) for c in regression.CASES for e in regression.ESTIMATORS])
