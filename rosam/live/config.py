@@ -26,6 +26,9 @@ class LiveConfig:
     # A stream that gave no range in this many bytes is reported while it runs (no silent zeros).
     silent_bytes: int = knob(8192, lo=256, hi=1 << 24, why="how long a rangeless stream runs unreported")
     # Records per second assumed for a raw capture (it has no arrival stamps).
+    latency_samples: int = knob(100_000, lo=100, hi=10_000_000, why=(
+        "the summary's latency percentiles are over the newest this many poses per estimator: "
+        "a list of every latency grew without bound on a long run"))
     capture_rate_hz: float = knob(10.0, lo=0.0, lo_open=True, hi=10000.0, why="time base of raw captures")
     max_line_bytes: int = knob(1024, lo=16, hi=1 << 20,
                                why="a 'line' longer than this without a newline is garbage")

@@ -20,6 +20,7 @@ import math
 import queue
 import sys
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -155,7 +156,10 @@ class EstimatorBank:
         self.start_pose = start_pose
         self.out, self.viewer = out, viewer
         self.estimators: dict | None = None
-        self.latencies: dict[str, list[float]] = {n: [] for n in names}
+        # the summary's latency percentiles: over the newest poses only, so a long run's memory stays flat
+        keep = getattr(getattr(config, "live", None), "latency_samples", 100_000)
+        self.latencies: dict[str, deque] = {n: deque(maxlen=keep) for n in names}
+        self.n_poses: dict[str, int] = {n: 0 for n in names}
         self.poses: list[dict] = []
         self.keep_poses = out is None
         self.failures: list[str] = []  # what could not be written (a TUM, the recording)
@@ -181,6 +185,7 @@ class EstimatorBank:
                 self.out.write(json.dumps(rec) + "\n")
                 self.out.flush()
                 self.latencies[name].append(now() - batch.t)
+                self.n_poses[name] += 1
             if self.keep_poses:
                 self.poses.append(rec)
             if self.viewer is not None:
@@ -359,7 +364,7 @@ def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, writt
         log(f"skipped input: {problems.summary()}")
     for name, lat in bank.latencies.items():
         if lat:
-            log(f"{name}: {len(lat)} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
+            log(f"{name}: {bank.n_poses[name]} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
                 f"p99 {percentile_ms(lat, 99):.2f} ms")
     for name, path in written.items():
         log(f"{name}: trajectory written to {path}")
