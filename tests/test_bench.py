@@ -20,7 +20,8 @@ from rosam.core.errors import ConfigError, RosamError
 SHORT = ["sim:default?duration_s=20", "sim:nlos?duration_s=20"]
 # Wall times, latencies and who ran it differ from run to run; everything else must not.
 TIMING = {"wall_s", "realtime_factor", "refine_s", "wall_time_s", "cpu_time_s", "worker",
-          "latency_ms.p50", "latency_ms.p99", "latency_ms.max"}
+          "latency_ms.p50", "latency_ms.p99", "latency_ms.max",
+          "stalls"}  # process() calls over run.stall_s wall seconds: a loaded machine makes more
 
 
 def _suite(tmp_path: Path, sources=SHORT, extra: str = "") -> str:
