@@ -278,3 +278,19 @@ def test_found_a_malformed_header_is_one_line(tmp_path, meta):
     p.write_text(json.dumps({"format": "rosam-log", "version": 2, "meta": meta}) + "\n")
     with pytest.raises(SourceError, match="malformed header metadata"):
         open_source(f"log:{p}", Config())
+
+
+def test_found_a_damaged_bag_is_one_line(good_bag, tmp_path):
+    """A sqlite3 bag with one byte of its message definitions damaged: rosbags's error quotes
+    the whole definition, newlines and all, and went into the message as it was."""
+    src, name, data = good_bag
+    bag = tmp_path / "bag"
+    shutil.copytree(src, bag)
+    i = data.find(b"=====")
+    if i < 0:
+        pytest.skip("no message definition in this storage's bytes")
+    (bag / name).write_bytes(data[:i + 30] + b"\x00" + data[i + 31:])
+    try:
+        list(open_source(f"bag:{bag}", Config()))
+    except SourceError as e:
+        assert "\n" not in str(e) and len(str(e)) < 600, str(e)

@@ -132,6 +132,8 @@ def test_a_host_beyond_loopback_is_warned_about(monkeypatch):
 
     cmds = []
     monkeypatch.setattr(server.subprocess, "Popen", lambda cmd, **kw: cmds.append(cmd) or Proc())
+    monkeypatch.setattr(server, "port_taken", lambda host, port: None)  # no real port here
+    monkeypatch.setattr(server, "_wait_listening", lambda *a, **k: True)
     for host, warned in (("127.0.0.1", False), ("::1", False), ("192.0.2.7", True)):
         err, rec = io.StringIO(), Rec()
         web = server.serve_web(RR, rec, host, 9876, 9090, "64MB", None, err)

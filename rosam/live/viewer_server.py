@@ -12,6 +12,7 @@ already taken is an error before anything starts, and the file server is tied to
 from __future__ import annotations
 
 import atexit
+import errno
 import ipaddress
 import os
 import socket
@@ -113,8 +114,8 @@ def port_taken(host: str, port: int) -> str | None:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT is free
         try:
             s.bind((host, port))
-        except OSError as e:
-            return e.strerror or str(e)
+        except OSError as e:  # only "in use": an address not ours to bind is the servers' to report
+            return (e.strerror or str(e)) if e.errno == errno.EADDRINUSE else None
     return None
 
 

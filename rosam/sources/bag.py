@@ -34,6 +34,12 @@ ODOM_FROM = ("auto", "pose", "twist")
 _TWIST_AXES = [0, 1, 5]  # vx, vy, wz in ROS's 6x6 (x, y, z, rot x, rot y, rot z) covariance
 
 
+def one_line(e: BaseException, n: int = 300) -> str:
+    """rosbags' messages can quote a whole message definition, newlines and all: one line, cut."""
+    text = " ".join(str(e).split())
+    return text if len(text) <= n else text[:n] + "..."
+
+
 def _stamp(msg, bag_ns: int) -> float:
     header = getattr(msg, "header", None)
     if header is not None:
@@ -140,8 +146,13 @@ class BagSource(Source):
             reader = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             reader.open()
         except Exception as e:  # rosbags raises several types for unreadable files
-            what = "not a ROS 2 bag folder (no metadata.yaml)" if self.path.is_dir() else "not a readable bag"
-            raise SourceError(f"cannot read bag {self.path}: {what} ({e})") from None
+            if not self.path.is_dir():
+                what = "not a readable bag"
+            elif (self.path / "metadata.yaml").exists():
+                what = "a damaged bag"
+            else:
+                what = "not a ROS 2 bag folder (no metadata.yaml)"
+            raise SourceError(f"cannot read bag {self.path}: {what} ({one_line(e)})") from None
         try:
             yield reader
         finally:
@@ -157,17 +168,19 @@ class BagSource(Source):
                     try:
                         msg = reader.deserialize(raw, conn.msgtype)
                     except Exception as e:
-                        self.problems.add("undecodable message", f"{self.path}: {conn.topic} message skipped ({e})")
+                        self.problems.add("undecodable message",
+                                          f"{self.path}: {conn.topic} message skipped ({one_line(e)})")
                         continue
                     try:
                         row = self._event(conn, msg, bag_ns, odometry)
                     except (AttributeError, TypeError, ValueError) as e:  # a message without the fields
-                        self.problems.add("undecodable message", f"{self.path}: {conn.topic} message skipped ({e})")
+                        self.problems.add("undecodable message",
+                                          f"{self.path}: {conn.topic} message skipped ({one_line(e)})")
                         continue
                     if row is not None:
                         out.append((*row, bag_ns * 1e-9))
             except Exception as e:  # a truncated bag: keep everything read before the damage
-                self.problems.add("truncated bag", f"{self.path}: reading stopped early ({e})")
+                self.problems.add("truncated bag", f"{self.path}: reading stopped early ({one_line(e)})")
         out = self._stamps_agree(out)
         out.sort(key=lambda r: (r[0], r[1]))
         return [r[2] for r in out]
