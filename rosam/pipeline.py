@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from rosam.checks import run_warnings
+from rosam.checks import clean_truth, run_warnings
 from rosam.config import Config, to_dict
 from rosam.core.errors import RosamError, SourceError
 from rosam.core.source import EstimatorContext, Source
@@ -73,15 +73,20 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
     problem = meta_problem(source.meta)
     if problem:
         raise SourceError(f"{spec if isinstance(spec, str) else source.meta.name}: {problem}")
+    truth_warning = clean_truth(source.meta)
     folder = ResultsFolder(out) if out is not None else None
     try:
         label = spec if isinstance(spec, str) else source.meta.name
-        res = _compute(source, label, names, config, refine, progress, stream_hash)
+        res = _compute(source, label, names, config, refine, progress, stream_hash, truth_warning)
         if folder is not None:
-            write_results(folder.path, res.result, res.metrics, to_dict(res.config))
-            if render is not None:
-                res.files = render(folder.path, res)
-            res.out = folder.commit()
+            try:
+                write_results(folder.path, res.result, res.metrics, to_dict(res.config))
+                if render is not None:
+                    res.files = render(folder.path, res)
+                res.out = folder.commit()
+            except OSError as e:  # a full disk, a quota: the old results stay, this run's are dropped
+                raise RosamError(f"cannot write results to {out}: {e.strerror or e}; "
+                                 "earlier results there are left as they were") from None
             res.files = {k: res.out / p.name for k, p in res.files.items()}
             folder = None
         return res
@@ -90,7 +95,8 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
             folder.abort()
 
 
-def _compute(source: Source, label: str, names, config: Config, refine, progress, stream_hash) -> PipelineResult:
+def _compute(source: Source, label: str, names, config: Config, refine, progress, stream_hash,
+             truth_warning: str | None = None) -> PipelineResult:
     estimators = build_estimators(names, config, source)
     result = run_estimators(
         source, estimators,
@@ -105,7 +111,7 @@ def _compute(source: Source, label: str, names, config: Config, refine, progress
     if stream_hash:
         add_stream_hash(metrics, result)
     metrics["interrupted"] = result.interrupted
-    metrics["warnings"] = run_warnings(result, metrics, config)
+    metrics["warnings"] = ([truth_warning] if truth_warning else []) + run_warnings(result, metrics, config)
     metrics = sanitize_metrics(metrics)
     return PipelineResult(source, result, metrics, None, effective_config(config, source))
 

@@ -26,6 +26,9 @@ class LiveConfig:
     # A stream that gave no range in this many bytes is reported while it runs (no silent zeros).
     silent_bytes: int = knob(8192, lo=256, hi=1 << 24, why="how long a rangeless stream runs unreported")
     # Records per second assumed for a raw capture (it has no arrival stamps).
+    latency_samples: int = knob(100_000, lo=100, hi=10_000_000, why=(
+        "the summary's latency percentiles are over the newest this many poses per estimator: "
+        "a list of every latency grew without bound on a long run"))
     capture_rate_hz: float = knob(10.0, lo=0.0, lo_open=True, hi=10000.0, why="time base of raw captures")
     max_line_bytes: int = knob(1024, lo=16, hi=1 << 20,
                                why="a 'line' longer than this without a newline is garbage")
@@ -54,3 +57,24 @@ class LiveConfig:
     viewer_grpc_port: int = knob(9876, lo=1, hi=65535, why="rerun's log server (the browser connects to it)")
     viewer_web_port: int = knob(9090, lo=1, hi=65535, why="the web viewer's files")
     viewer_memory_limit: str = "256MB"  # rerun's server buffer for late viewers; oldest dropped beyond
+
+
+def live_knob_problem(live: LiveConfig, changed) -> str | None:
+    """The first of the ``changed`` settings outside its knob's range: options in a source name
+    (`capture:F?rate=1e300`) skip the config loader, so they are checked here by the same rule."""
+    import dataclasses
+    import math
+
+    from rosam.core.knob import check_value
+
+    names = {"capture_rate_hz": "rate"}
+    for f in dataclasses.fields(live):
+        if f.name in changed:
+            value = getattr(live, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                return f"option {names.get(f.name, f.name)} must be finite, got {value!r}"
+            problem = check_value(f.metadata, value, f.name)
+            if problem:
+                return problem.replace(f"config key '{f.name}'", f"option {names.get(f.name, f.name)} "
+                                       f"([live] {f.name})")
+    return None

@@ -20,6 +20,7 @@ import math
 import queue
 import sys
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -155,9 +156,13 @@ class EstimatorBank:
         self.start_pose = start_pose
         self.out, self.viewer = out, viewer
         self.estimators: dict | None = None
-        self.latencies: dict[str, list[float]] = {n: [] for n in names}
+        # the summary's latency percentiles: over the newest poses only, so a long run's memory stays flat
+        keep = getattr(getattr(config, "live", None), "latency_samples", 100_000)
+        self.latencies: dict[str, deque] = {n: deque(maxlen=keep) for n in names}
+        self.n_poses: dict[str, int] = {n: 0 for n in names}
         self.poses: list[dict] = []
         self.keep_poses = out is None
+        self.failures: list[str] = []  # what could not be written (a TUM, the recording)
 
     def start(self, anchors: list[KnownAnchor]) -> None:
         ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False)
@@ -180,6 +185,7 @@ class EstimatorBank:
                 self.out.write(json.dumps(rec) + "\n")
                 self.out.flush()
                 self.latencies[name].append(now() - batch.t)
+                self.n_poses[name] += 1
             if self.keep_poses:
                 self.poses.append(rec)
             if self.viewer is not None:
@@ -195,10 +201,26 @@ class EstimatorBank:
                 log(f"{name}: could not finish: {e}")
                 continue
             if tum_base is not None:
-                path = tum_base.parent / f"{tum_base.name}.{name}.tum"
-                write_tum(path, traj)
-                written[name] = path
+                path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{name}.tum", traj, log)
+                if path is None:
+                    self.failures.append(name)
+                else:
+                    written[name] = path
         return written
+
+
+def write_tum_somewhere(path: Path, traj, log) -> Path | None:
+    """``path``, or, when its disk cannot take it (the recording filled it), the same name in
+    the temp folder: the trajectories are written whatever the recording's disk did."""
+    import tempfile
+
+    for where in (path, Path(tempfile.gettempdir()) / path.name):
+        try:
+            write_tum(where, traj)
+            return where
+        except OSError as e:
+            log(f"cannot write {where}: {e.strerror or e}")
+    return None
 
 
 def check_estimators(names: list[str]) -> None:
@@ -243,7 +265,7 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         if opts.record:
             binary = None if opts.device_format == AUTO else make_parser(opts.device_format).binary
             recorder = RecordingWriter(opts.record, opts.device_format, binary, live, opts.port,
-                                       opts.odom_port, opts.anchors, opts.start_pose)
+                                       opts.odom_port, opts.anchors, opts.start_pose, notice=log)
         viewer = make_viewer(opts.viewer, live, opts.estimators, opts.viewer_host, opts.gt, err)
     except BaseException:
         ports.close()
@@ -263,6 +285,8 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         _drain(q, bank, decoder, log)
         if recorder is not None:
             recorder.close()
+            if recorder.failed:
+                bank.failures.append(f"recording ({recorder.failed})")
         tum_base = _tum_base(opts)
         written = bank.finish(tum_base, log)
         viewer.close()
@@ -340,7 +364,7 @@ def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, writt
         log(f"skipped input: {problems.summary()}")
     for name, lat in bank.latencies.items():
         if lat:
-            log(f"{name}: {len(lat)} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
+            log(f"{name}: {bank.n_poses[name]} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
                 f"p99 {percentile_ms(lat, 99):.2f} ms")
     for name, path in written.items():
         log(f"{name}: trajectory written to {path}")
