@@ -164,13 +164,13 @@ class Track:
         (0.05 m over 0.1 s: 0.7 m/s). Over a span T the noise is sqrt(2) sigma_p / T and the
         bias of a constant acceleration a is a T / 2: their sum is least at
         T = sqrt(2 sqrt(2) sigma_p / a), with sigma_p the newest keyframe's and a the motion
-        prior's accel_sigma; at least one keyframe interval."""
+        prior's accel_sigma; at least one keyframe interval, at most half the window's lag."""
         if len(self.kf_pose) < 2 or self.kf_t[-1] <= self.kf_t[-2]:
             return np.zeros(2)
         span = 0.0
         if self.kf_cov is not None:
             sigma_p = math.sqrt(max(0.5 * (self.kf_cov[0, 0] + self.kf_cov[1, 1]), 0.0))
-            span = math.sqrt(2.0 * math.sqrt(2.0) * sigma_p / self.ocfg.accel_sigma)
+            span = min(math.sqrt(2.0 * math.sqrt(2.0) * sigma_p / self.ocfg.accel_sigma), 0.5 * self.wcfg.lag_s)
         j = len(self.kf_pose) - 2
         while j > 0 and self.kf_t[-1] - self.kf_t[j] < span:
             j -= 1
