@@ -91,7 +91,9 @@ def test_range_sigmas_of_a_micrometre_are_ignored_and_counted(capsys, sim_log, t
 
 def test_an_estimator_that_uses_no_range_is_warned(capsys, sim_log, tmp_path):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[input]\nmin_range_sigma_m = 0.0\n")  # the 1e-6 sigmas through, as before
+    # the 1e-6 sigmas through, as before; and a survey that never joins an anchor, so the EKF
+    # uses none of them (it now weighs a statement by the data, which used to refuse these)
+    cfg.write_text("[input]\nmin_range_sigma_m = 0.0\n[ekf.survey]\nmin_ranges = 100000\nmax_ranges = 100000\n")
 
     def tiny(i, r):
         if r["type"] == "range":
