@@ -320,8 +320,11 @@ def test_ctrl_c_or_sigterm_in_run_keeps_what_was_read(tmp_path, sig):
     import time
 
     out = tmp_path / "o"
+    # A shell that runs the suite as a background job hands its children SIGINT ignored, and
+    # Python then keeps it ignored: the child gets the default back, as a terminal's would have.
     p = subprocess.Popen([sys.executable, "-m", "rosam", "run", "sim:long", "-e", "ekf", "--out", str(out),
-                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 300
         while not any(x.name.startswith(".o.") for x in tmp_path.iterdir()):  # the run has started
