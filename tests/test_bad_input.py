@@ -8,30 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from cli_helpers import metrics, one_line_error, run
 from rosam.cli import main as cli_main
 
 SIM = "sim?duration_s=20"
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    rc = cli_main([*map(str, args)])
-    out = capsys.readouterr()
-    assert "Traceback" not in out.err
-    return rc, out.out, out.err
-
-
-def one_line_error(rc: int, err: str, *words: str) -> None:
-    assert rc == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rosam: error:"), err
-    for w in words:
-        assert w in err, (w, err)
-
-
-def metrics(out: Path) -> dict:
-    text = (out / "metrics.json").read_text()
-    assert "NaN" not in text and "Infinity" not in text
-    return json.loads(text)
 
 
 @pytest.fixture(scope="module")

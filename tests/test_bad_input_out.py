@@ -10,24 +10,10 @@ import sys
 
 import pytest
 
-from rosam.cli import main as cli_main
+from cli_helpers import one_line_error
+from cli_helpers import run_quiet as run
 
 SIM = "sim?duration_s=5"
-
-
-def run(capsys, *args):
-    rc = cli_main([*map(str, args), "--no-progress"])
-    out = capsys.readouterr()
-    assert "Traceback" not in out.err
-    return rc, out.out, out.err
-
-
-def one_line_error(rc, err, *words):
-    assert rc == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rosam: error:"), err
-    for w in words:
-        assert w in err, (w, err)
 
 
 def dead_pid() -> int:

@@ -12,19 +12,13 @@ from pathlib import Path
 
 import pytest
 
+from cli_helpers import run_quiet as run
 from rosam.cli import main as cli_main
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.source import Problems
 from rosam.core.stream import checked_events
 
 SIM = "sim?duration_s=20"
-
-
-def run(capsys, *args):
-    rc = cli_main([*map(str, args), "--no-progress"])
-    out = capsys.readouterr()
-    assert "Traceback" not in out.err
-    return rc, out.out, out.err
 
 
 @pytest.fixture(scope="module")

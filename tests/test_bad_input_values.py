@@ -10,29 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from cli_helpers import metrics, one_line_error
+from cli_helpers import run_quiet as run
 from rosam.cli import main as cli_main
 
 SIM = "sim?duration_s=20"
 FIXTURES = Path(__file__).parent / "fixtures"
-
-
-def run(capsys, *args):
-    rc = cli_main([*map(str, args), "--no-progress"])
-    out = capsys.readouterr()
-    assert "Traceback" not in out.err
-    return rc, out.out, out.err
-
-
-def one_line_error(rc, err, *words):
-    assert rc == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rosam: error:"), err
-    for w in words:
-        assert w in err, (w, err)
-
-
-def metrics(out: Path) -> dict:
-    return json.loads((out / "metrics.json").read_text())
 
 
 @pytest.fixture(scope="module")
