@@ -151,6 +151,9 @@ class StartConfig:
     heading_baseline_m: float = knob(1.5, lo=0.0, lo_open=True, hi=INF, why="m the fixes must move before their direction gives the heading: "
                                                                               "a filter started far off in heading does not come back by linearised updates")
     hold_max_s: float = knob(30.0, lo=0.0, hi=INF, why="s to wait for motion; then start at the fix with an unknown heading")
+    check_sigmas: float = knob(5.0, lo=0.0, lo_open=True, hi=INF, why="a stated start pose among 3+ known anchors is checked "
+                               "against the start the hold would find; beyond this many sigmas it contradicts them: the "
+                               "filter restarts from the anchors' start")
 
 
 @dataclass

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import replace
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from .median import MedianPrefilter
 from .models import range_model
 from .prediction import Prediction
 from .range_calibration import RangeCalibrationState
-from .start import Start, StartHold
+from .start import Start, StartHold, start_sigmas
 
 ROBOT = 5  # x, y, theta, v, w
 MIN_KNOWN_FOR_START = 3  # known anchors that can fix a start position from ranges
@@ -58,7 +59,7 @@ class EKF:
         context = context or EstimatorContext()
         self.stats = EstimatorStats()
         self.stats.extra.update(psd_resets=0)
-        self._lock = threading.Lock()
+        self._lock = getattr(self, "_lock", None) or threading.Lock()  # a restart keeps the one held
         start = context.start_pose or (0.0, 0.0, 0.0)
         s = cfg.start
         self.kf = KalmanFilter([start[0], start[1], start[2], 0.0, 0.0],
@@ -96,8 +97,15 @@ class EKF:
             if str(aid) not in known and len(v) >= 2:
                 known[str(aid)] = (v[0], v[1], v[2] if len(v) > 2 else cfg.anchors.known_sigma)
         self.hold: StartHold | None = None
-        if context.start_pose is None and len(known) >= MIN_KNOWN_FOR_START:
-            self.hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
+        self._context = context
+        # A stated start pose among known anchors is checked by the hold run beside the filter.
+        self._check: StartHold | None = None
+        if len(known) >= MIN_KNOWN_FOR_START:
+            hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
+            if context.start_pose is None:
+                self.hold = hold
+            else:
+                self._check = hold
         for aid, (x, y, sigma) in known.items():
             self.anchors.add_known(aid, x, y, sigma)
 
@@ -135,6 +143,33 @@ class EKF:
                     self._start(start)
                 return
             self._dispatch(event)
+            if self._check is not None:
+                found = self._check.add(event)
+                if found is not None:
+                    self._check = None
+                    self._judge_start(found)
+
+    def _judge_start(self, found: Start) -> None:
+        """The stated start against the anchors' own: contradicted, the filter restarts from the
+        anchors' start (the held events replayed), keeping what it has recorded before it."""
+        pose = self._track.pose_at(found.t)
+        if pose is None:
+            return
+        turn_s, shift_s = start_sigmas(found, pose, self.cfg.start)
+        self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s}
+        if max(turn_s, shift_s) <= self.cfg.start.check_sigmas:
+            return
+        stated, stats, track, t_now = self._context.start_pose, self.stats, self._track, self._t
+        self.__init__(self.cfg, replace(self._context, start_pose=None))
+        self.stats.__dict__.update(stats.__dict__)  # the new parts hold the new object: keep its identity
+        track.truncate_from(found.t)
+        self._track = track
+        self.stats.extra["start_pose_contradicted"] = {
+            "stated": [float(v) for v in stated], "taken": [float(found.xy[0]), float(found.xy[1]), float(found.heading)],
+            "turn_deg": math.degrees(_wrap(found.heading - float(pose[2]))), "turn_sigmas": turn_s,
+            "shift_m": float(np.hypot(*(np.asarray(found.xy) - pose[:2]))), "shift_sigmas": shift_s}
+        self._start(found)
+        self._t = t_now
 
     def estimate(self) -> Estimate | None:
         with self._lock:

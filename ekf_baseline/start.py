@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rosam.core.events import Event, OdometryEvent, RangeEvent
-from rosam.core.heading import HeadingFromMotion
+from rosam.core.heading import MIN_HEADING_SIGMA, HeadingFromMotion
 from rosam.core.trilateration import StartFinder
 
 from .config import StartConfig
@@ -66,3 +66,17 @@ class StartHold:
                 return None
             found = (0.0, math.pi)  # never moved: position known, heading not
         return Start(t0, fix0.xy, fix0.cov, found[0], found[1], fix0.n_anchors, self._held)
+
+
+def start_sigmas(found: Start, pose, cfg: StartConfig) -> tuple[float, float]:
+    """How far a stated start, dead-reckoned to the first fix (``pose``), is from the start the
+    hold found: (heading, position) in sigmas of the two together."""
+    turn = (found.heading - float(pose[2]) + math.pi) % (2.0 * math.pi) - math.pi
+    turn_s = abs(turn) / max(math.hypot(found.sigma_heading, cfg.sigma_theta), MIN_HEADING_SIGMA)
+    d = np.asarray(found.xy, dtype=float) - np.asarray(pose[:2], dtype=float)
+    C = np.asarray(found.cov, dtype=float) + np.eye(2) * cfg.sigma_xy ** 2
+    try:
+        shift_s = math.sqrt(max(float(d @ np.linalg.solve(C, d)), 0.0))
+    except np.linalg.LinAlgError:
+        shift_s = 0.0
+    return turn_s, shift_s

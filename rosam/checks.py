@@ -4,7 +4,7 @@ Each check adds its figures to the estimator's metrics.json entry and returns a 
 warning for the console (also in metrics.json's ``warnings`` and report.md): internal errors
 (an estimator's exception), solver errors it survived, stalls (one process() call far longer
 than the rest, which a p99 hides), trajectories too short to score, ranges given but none used,
-ground truth on another clock than the estimates, and anchors further from the truth than their
+ground truth on another clock than the estimates, a start pose the known anchors refute, and anchors further from the truth than their
 own covariance admits. ``clean_truth`` runs before the pass: a source's ground truth with
 non-finite poses or times going back is cut to its usable rows.
 """
@@ -23,6 +23,7 @@ def run_warnings(result, metrics: dict, config) -> list[str]:
         m = metrics["estimators"][name]
         warnings += _internal_errors(name, run, m)
         warnings += _solver_errors(name, m)
+        warnings += _start_contradicted(name, m)
         warnings += _stalls(name, run, m, config.run.stall_s)
         warnings += _short_trajectories(name, run, result)
         warnings += _no_ranges_used(name, run, m, result)
@@ -113,6 +114,17 @@ def _solver_errors(name: str, m: dict) -> list[str]:
     messages = list(stats.get("solver_error_messages") or [])
     return [f"{name}: {n} solver error(s) ({recoveries} window recovery(ies)); it went on from its last "
             "good estimate: " + "; ".join(messages[:2])]
+
+
+def _start_contradicted(name: str, m: dict) -> list[str]:
+    """A stated start pose the known anchors' ranges refuted: the estimator took the anchors'
+    start and kept the stated one only as a weak prior; the user's pose is probably wrong."""
+    c = (m.get("stats") or {}).get("start_pose_contradicted")
+    if not c:
+        return []
+    return [f"{name}: the start pose contradicts the known anchors (heading {c['turn_deg']:+.0f} deg, "
+            f"{c['turn_sigmas']:.0f} sigma; position {c['shift_m']:.2f} m, {c['shift_sigmas']:.0f} sigma): "
+            "it was taken as a weak prior and the anchors fix the frame"]
 
 
 def _stalls(name: str, run, m: dict, stall_s: float) -> list[str]:

@@ -16,6 +16,7 @@ start hold (``HeadingFromMotion``) starts the filter with it.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,6 +38,40 @@ def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: flo
     The grid turns the path about ``start_xy``; the polish then also lets the path shift, so
     an error of the start fix (the pivot) does not turn into a heading error. The sigma is
     the heading's marginal from the polish's normal equations (range noise only)."""
+    fit = start_misfit(start_xy, sensor_xy, anchor_xy, ranges, range_sigma)
+    if fit is None:
+        return None
+    var = fit.turn_var_per_unit * range_sigma ** 2
+    return fit.turn, min(math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi, math.pi)
+
+
+@dataclass
+class StartMisfit:
+    """How far a dead-reckoned start must turn (about the start) and shift to explain the
+    ranges to known anchors, with the covariance of both from the fit: the unit in which a
+    stated start pose is judged."""
+
+    turn: float  # rad
+    turn_sigma: float  # rad
+    shift: np.ndarray  # (2,) m
+    shift_cov: np.ndarray  # (2, 2) m^2
+    noise_sigma: float  # m: the range noise the covariance was scaled by
+    turn_var_per_unit: float  # the turn's variance per unit range noise variance
+
+    def sigmas(self, pose_cov_xy=None) -> tuple[float, float]:
+        """(turn, shift) in sigmas; ``pose_cov_xy`` the stated start's own position covariance."""
+        c = self.shift_cov + (np.zeros((2, 2)) if pose_cov_xy is None else np.asarray(pose_cov_xy, dtype=float))
+        try:
+            d2 = float(self.shift @ np.linalg.solve(c, self.shift))
+        except np.linalg.LinAlgError:
+            d2 = 0.0
+        return abs(self.turn) / max(self.turn_sigma, MIN_HEADING_SIGMA), math.sqrt(max(d2, 0.0))
+
+
+def start_misfit(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: float) -> StartMisfit | None:
+    """``heading_from_ranges``' fit whole: the turn and the shift, their covariance scaled by
+    the larger of ``range_sigma`` and the fit's own robust residual spread (a stated range
+    sigma is not taken at its word). None with fewer than 3 ranges."""
     p = np.asarray(sensor_xy, dtype=float).reshape(-1, 2)
     a = np.asarray(anchor_xy, dtype=float).reshape(-1, 2)
     z = np.asarray(ranges, dtype=float).reshape(-1)
@@ -75,12 +110,20 @@ def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: flo
             break
     if not (np.all(np.isfinite(x)) and cost(x[0], x[1:]) <= cost(best)):
         x = np.array([best, 0.0, 0.0])
+    q = predicted(x[0], x[1:])
+    res = np.linalg.norm(q - a, axis=1) - z
+    spread = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    unit = max(range_sigma, spread) if math.isfinite(spread) else range_sigma
     try:
-        var = float(np.linalg.inv(H)[0, 0]) * range_sigma ** 2
+        Hi = np.linalg.inv(H)
     except np.linalg.LinAlgError:
-        var = math.pi ** 2
+        Hi = np.diag([np.inf, np.inf, np.inf])
+    C = Hi * unit ** 2
+    var = float(C[0, 0])
     sigma = math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi
-    return float(wrap_angle(x[0])), min(sigma, math.pi)
+    shift_cov = C[1:, 1:] if np.all(np.isfinite(C[1:, 1:])) else np.eye(2) * 1e12
+    return StartMisfit(float(wrap_angle(x[0])), min(sigma, math.pi), np.asarray(x[1:], dtype=float).copy(),
+                       0.5 * (shift_cov + shift_cov.T), unit, float(Hi[0, 0]))
 
 
 class HeadingFromMotion:

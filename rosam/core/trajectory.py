@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from array import array
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +69,17 @@ class TrajectoryRecorder:
 
     def __len__(self) -> int:
         return len(self._t)
+
+    def pose_at(self, t: float):
+        """The last pose recorded at or before ``t`` (times are appended in order), or None."""
+        i = bisect_right(self._t, float(t)) - 1
+        return None if i < 0 else np.array(self._p[3 * i:3 * i + 3], dtype=float)
+
+    def truncate_from(self, t: float) -> None:
+        """Forget the poses recorded at or after ``t`` (a restarted filter records them again)."""
+        i = bisect_left(self._t, float(t))
+        del self._t[i:]
+        del self._p[3 * i:]
 
     def trajectory(self) -> Trajectory:
         if not self._t:

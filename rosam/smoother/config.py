@@ -139,6 +139,12 @@ class StartupConfig:
     provisional_heading_after_m: float = knob(0.5, **_POS, why="a provisional heading from this "
                                               "much motion keeps the online estimate headed "
                                               "right meanwhile")
+    start_check_sigmas: float = knob(5.0, **_POS, why="a stated start pose among 3+ known anchors "
+                                     "is checked against their ranges after heading_after_m of "
+                                     "motion: a turn or shift beyond this many sigmas of that fit "
+                                     "(range noise from its own residuals) contradicts it; the "
+                                     "anchors' start is taken and the stated one kept as a weak "
+                                     "prior")
     first_pose_sigma_xy: float = knob(0.01, **_POS, why="gauge: the first pose is the frame")
     first_pose_sigma_theta: float = knob(0.01, **_POS, why="gauge heading")
     min_anchors: int = knob(3, lo=1, hi=1000, why="the start-up batch waits for this many fixed "

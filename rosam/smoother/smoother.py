@@ -62,7 +62,8 @@ class Smoother:
         self.window = Window(cfg, self.track, self.anchors, self.ranges, self.hold, self._error, self.stats)
         self.start_hold = StartHold(cfg, known, self.stats) if context.start_pose is None and len(known) >= 3 else None
         self.startup = Startup(cfg, self.track, self.anchors, self.log, self.ranges, self.hold, self._error,
-                               self.stats, heading_known=self.start_hold is None)
+                               self.stats, heading_known=self.start_hold is None,
+                               check_start=context.start_pose is not None and len(known) >= 3)
         self._t_last: float | None = None
         self._update_due = False
         self.track.on_first_keyframe = lambda t: self.anchors.enter_known(self._now())

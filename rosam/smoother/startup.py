@@ -19,7 +19,7 @@ import gtsam
 import numpy as np
 
 from rosam.core.events import Event, RangeEvent
-from rosam.core.heading import heading_from_ranges
+from rosam.core.heading import start_misfit
 from rosam.core.hypotheses import find_hypotheses
 from rosam.core.multilateration import straightness
 from rosam.core.trilateration import StartFinder
@@ -68,29 +68,45 @@ class StartHold:
         return start, start_cov
 
 
-def find_heading(track, log, anchors, range_sigma: float) -> float | None:
-    """The start-up window was dead-reckoned with heading 0 from the fixed position: the
-    heading that best explains its ranges to known anchors (``rosam.core.heading``), applied
-    as a rotation of the window (and of anchors fixed from it) about the start."""
+def start_misfit_of(track, log, anchors, range_sigma: float):
+    """The start-up window's misfit against its ranges to known anchors (``rosam.core.heading``):
+    the turn about the start and the shift its dead-reckoned path needs; None with < 3."""
     known = [r for r in log.ranges if r.anchor in anchors.known]
     if len(known) < 3:
         return None
     A = np.array([[anchors.known[r.anchor].x, anchors.known[r.anchor].y] for r in known])
-    s0 = track.start[:2]
-    best = heading_from_ranges(s0, track.sensor_positions(known), A, np.array([r.z for r in known]), range_sigma)[0]
+    return start_misfit(track.start[:2], track.sensor_positions(known), A, np.array([r.z for r in known]), range_sigma)
+
+
+def find_heading(track, log, anchors, range_sigma: float) -> float | None:
+    """The start-up window was dead-reckoned with heading 0 from the fixed position: the
+    heading that best explains its ranges to known anchors, applied as a rotation of the
+    window (and of anchors fixed from it) about the start."""
+    fit = start_misfit_of(track, log, anchors, range_sigma)
+    if fit is None:
+        return None
+    return turn_window(track, anchors, fit.turn)
+
+
+def turn_window(track, anchors, turn: float, shift=(0.0, 0.0)) -> float:
+    """Turn the start-up window about the start by ``turn`` and move it by ``shift`` (with the
+    anchors fixed from it); the new start heading."""
+    s0 = track.start[:2].copy()
+    shift = np.asarray(shift, dtype=float)
     P = track.kf_pose.array()
-    c, s_ = math.cos(best), math.sin(best)
+    c, s_ = math.cos(turn), math.sin(turn)
     Rm = np.array([[c, -s_], [s_, c]])
-    P[:, :2] = s0 + (P[:, :2] - s0) @ Rm.T
-    P[:, 2] = (P[:, 2] + best + math.pi) % (2 * math.pi) - math.pi
+    P[:, :2] = s0 + shift + (P[:, :2] - s0) @ Rm.T
+    P[:, 2] = (P[:, 2] + turn + math.pi) % (2 * math.pi) - math.pi
+    track.start[:2] = P[0, :2]
     track.start[2] = P[0, 2]
     for a in anchors.index:  # anchors fixed from the window's dead reckoning turn with it
         if a not in anchors.known:
-            anchors.xy[a] = s0 + Rm @ (anchors.xy[a] - s0)
+            anchors.xy[a] = s0 + shift + Rm @ (anchors.xy[a] - s0)
             anchors.first[a] = anchors.xy[a].copy()
             if a in anchors.cov:
                 anchors.cov[a] = Rm @ anchors.cov[a] @ Rm.T
-    anchors.init.transform_positions(lambda xy: s0 + (xy - s0) @ Rm.T)
+    anchors.init.transform_positions(lambda xy: s0 + shift + (xy - s0) @ Rm.T)
     return float(track.start[2])
 
 
@@ -130,11 +146,15 @@ class CalibrationHold:
 
 
 class Startup:
-    def __init__(self, cfg, track, anchors, log, ranges, hold, errors, stats, heading_known: bool):
+    def __init__(self, cfg, track, anchors, log, ranges, hold, errors, stats, heading_known: bool,
+                 check_start: bool = False):
         self.cfg, self.scfg = cfg, cfg.startup
         self.track, self.anchors, self.log, self.ranges, self.hold = track, anchors, log, ranges, hold
         self.errors, self.stats = errors, stats
-        self.heading_known = heading_known
+        # A stated start pose among 3+ known anchors is checked against their ranges once the
+        # robot has moved, as an unknown heading would be found: kept when it agrees.
+        self.check_start = check_start and heading_known
+        self.heading_known = heading_known and not self.check_start
         self.active = True
 
     def ready(self, force: bool) -> bool:
@@ -155,10 +175,45 @@ class Startup:
         return True
 
     def _heading(self, final: bool) -> None:
+        if self.check_start:
+            refuted = self._check_start()
+            if not (refuted or final):
+                return  # provisional and agreeing: judged again at the final point
+            self.check_start = False
+            if not refuted:
+                self.heading_known = True  # the stated heading stands
+                return
+            # refuted: the heading is searched for from here on as if none had been stated
         self.heading_known = final
         h = find_heading(self.track, self.log, self.anchors, self.cfg.range.sigma)
         if h is not None:
             self.stats.extra["start_heading"] = h
+
+    def _check_start(self) -> bool:
+        """The stated start against the known anchors, in sigmas of the fit: beyond
+        ``start_check_sigmas`` the window takes the anchors' start, the stated one is only a
+        weak prior, and the run warns."""
+        tr, s = self.track, self.scfg
+        fit = start_misfit_of(tr, self.log, self.anchors, self.cfg.range.sigma)
+        if fit is None:
+            return False
+        stated_cov = tr.start_cov[:2, :2]
+        turn_s, shift_s = fit.sigmas(stated_cov)
+        self.stats.extra["start_check"] = {"turn_deg": math.degrees(fit.turn), "turn_sigmas": turn_s,
+                                           "shift_m": [float(v) for v in fit.shift], "shift_sigmas": shift_s}
+        if max(turn_s, shift_s) <= s.start_check_sigmas:
+            return False
+        stated = tr.start.copy()
+        turn_window(tr, self.anchors, fit.turn, fit.shift)
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = fit.shift_cov + np.outer(fit.shift, fit.shift) + np.eye(2) * s.first_pose_sigma_xy ** 2
+        cov[2, 2] = max(fit.turn ** 2 + fit.turn_sigma ** 2, s.first_pose_sigma_theta ** 2)
+        tr.start_cov = cov  # the stated pose's word is worth no more than its own error
+        self.stats.extra["start_pose_contradicted"] = {
+            "stated": [float(v) for v in stated], "taken": [float(v) for v in tr.start],
+            "turn_deg": math.degrees(fit.turn), "turn_sigmas": turn_s,
+            "shift_m": float(np.hypot(*fit.shift)), "shift_sigmas": shift_s}
+        return True
 
     def batch(self) -> None:
         """Solve the start-up window (poses, anchors, calibration) in one batch."""

@@ -166,7 +166,7 @@ class SimSource(Source):
         meta = SourceMeta(
             name=spec,
             finite=True,
-            start_pose=tuple(float(v) for v in truth.poses[0]) if cfg.start_pose_known else None,
+            start_pose=self._stated_start(cfg, truth.poses[0]) if cfg.start_pose_known else None,
             known_anchors=self._known(cfg, rngs["known"]),
             ground_truth=GroundTruth(
                 trajectory=truth,
@@ -205,6 +205,11 @@ class SimSource(Source):
         if cfg.whole_laps and laps >= 1:
             path.lap_t = path.lap_t * (cfg.duration_s / (laps * path.lap_time))
         return path
+
+    @staticmethod
+    def _stated_start(cfg, pose) -> tuple[float, float, float]:
+        x, y, th = (float(v) for v in pose)
+        return (x + cfg.start_shift_error, y, float(wrap_angle(th + cfg.start_heading_error)))
 
     def _known(self, cfg: SimConfig, rng: np.random.Generator) -> list[KnownAnchor]:
         if not cfg.known_anchors:

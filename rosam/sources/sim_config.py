@@ -90,6 +90,10 @@ class SimConfig:
     known_sigma: float = knob(0.1, lo=0.0, hi=1000.0)  # m
     start_pose_known: bool = knob(True, why="the source states the robot's true start pose; off, "
                                   "the estimators start where a live run does, with none")
+    start_heading_error: float = knob(0.0, lo=-7.0, hi=7.0, why="the stated start heading is the "
+                                      "true one plus this (rad): a pose taken from a standing start")
+    start_shift_error: float = knob(0.0, lo=-1e6, hi=1e6, why="the stated start position is the true "
+                                    "one moved this far along x (m)")
 
     max_events: int = knob(10_000_000, lo=1, hi=10**9, why=(
         "duration_s x (odom_rate + n_anchors x range_rate) above this is refused before anything "

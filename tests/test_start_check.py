@@ -1,0 +1,74 @@
+"""A stated start pose that contradicts the known anchors is noticed (issue 22, item 6): both
+estimators judge it in sigmas of the anchors' own start, take the anchors' start when it is
+refuted, warn, and keep a pose that agrees exactly as stated."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rosam.config import load_config
+from rosam.core.heading import start_misfit
+from rosam.core.trajectory import TrajectoryRecorder
+from rosam.pipeline import run_pipeline
+
+CONFIG = load_config(None)
+SHORT = "sim:known?duration_s=60"
+
+
+def _run(spec: str):
+    res = run_pipeline(spec, ["rosam", "ekf", "deadreckoning"], CONFIG, refine=False, progress=False)
+    return res.metrics
+
+
+def test_start_misfit_measures_turn_and_shift_in_sigmas():
+    rng = np.random.default_rng(0)
+    anchors = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    start = np.array([3.0, 4.0])
+    path = start + np.column_stack([np.linspace(0, 3, 40), np.linspace(0, 1, 40)])  # true, heading 0
+    turn, shift = 0.4, np.array([0.5, -0.3])
+    c, s = math.cos(turn), math.sin(turn)
+    # the stated start was off: its dead-reckoned path is the true one turned by -turn about it, moved by -shift
+    stated = start - shift + (path - start) @ np.array([[c, s], [-s, c]]).T
+    idx = rng.integers(0, 4, len(path))
+    z = np.linalg.norm(path - anchors[idx], axis=1) + rng.normal(0, 0.05, len(path))
+    fit = start_misfit(start - shift, stated, anchors[idx], z, 0.05)
+    assert fit.turn == pytest.approx(turn, abs=0.05)
+    assert fit.shift == pytest.approx(shift, abs=0.1)
+    turn_s, shift_s = fit.sigmas()
+    assert turn_s > 5 and shift_s > 5
+    agree = start_misfit(start, path, anchors[idx], z, 0.05)
+    assert max(agree.sigmas()) < 5
+
+
+def test_recorder_pose_at_and_truncate():
+    rec = TrajectoryRecorder()
+    for t in range(5):
+        rec.append(float(t), (t, 0.0, 0.0))
+    assert rec.pose_at(2.5)[0] == 2.0 and rec.pose_at(-1) is None
+    rec.truncate_from(3.0)
+    assert len(rec) == 3 and rec.trajectory().t[-1] == 2.0
+
+
+@pytest.mark.parametrize("error", ["start_heading_error=3.14159", "start_shift_error=3"])
+def test_a_contradicting_start_pose_is_refuted_and_warned(error):
+    m = _run(f"{SHORT}&{error}")
+    good = _run(SHORT)
+    for name in ("rosam", "ekf"):
+        e = m["estimators"][name]
+        assert "start_pose_contradicted" in e["stats"], name
+        assert any(w.startswith(f"{name}: the start pose contradicts the known anchors") for w in m["warnings"])
+        # the anchors fix the frame: the track is as good as with the true start, in the
+        # anchors' frame too (unaligned), not only after the alignment that hides a frame error
+        for k in ("ate_final_m", "ate_unaligned_m"):
+            assert e[k] <= good["estimators"][name][k] + 0.05, (name, k)
+
+
+def test_a_start_pose_that_agrees_is_kept_without_warning():
+    m = _run(SHORT)
+    assert not any("start pose contradicts" in w for w in m["warnings"])
+    for name in ("rosam", "ekf"):
+        s = m["estimators"][name]["stats"]
+        assert "start_pose_contradicted" not in s
+        assert max(s["start_check"]["turn_sigmas"], s["start_check"]["shift_sigmas"]) < 5
