@@ -21,6 +21,7 @@ import sys
 from collections import defaultdict
 
 HARM_REL, HARM_ABS, BEHIND_ABS, REFINE_ABS = 1.05, 0.02, 0.02, 0.01
+NO_TRUTH_M = 1e-6  # dead reckoning this close to the truth: the truth is the odometry
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 
 
@@ -60,6 +61,10 @@ def breaks(figs: dict[str, dict]) -> list[str]:
     """The rules one case breaks, given {estimator: {metric: value}}."""
     dr = _num(figs.get("deadreckoning", {}).get("ate_online_m"))
     out = []
+    if dr <= NO_TRUTH_M:
+        # the source's truth is its own odometry chained (the wheel's GOATS files): ATE then
+        # measures only the distance from dead reckoning, which ranges must add; not judged
+        return ["not judged: the truth is the dead-reckoned odometry"]
     if math.isfinite(dr):
         limit = HARM_REL * dr + HARM_ABS
         for est in ("rosam", "ekf"):
@@ -94,12 +99,13 @@ def main(argv=None) -> int:
     print(f"{'source':32s} {'seed':>4s} {'DR':>8s} {'ekf on':>8s} {'rosam on':>9s} {'final':>8s} {'refined':>8s}  breaks")
     for (src, seed), figs in cases.items():
         why = breaks(figs)
-        n_broken += bool(why)
+        n_broken += bool(why) and not why[0].startswith("not judged")
         g = lambda e, m: _num(figs.get(e, {}).get(m))  # noqa: E731
         print(f"{src[:32]:32s} {seed:>4s} {g('deadreckoning', 'ate_online_m'):8.3f} {g('ekf', 'ate_online_m'):8.3f} "
               f"{g('rosam', 'ate_online_m'):9.3f} {g('rosam', 'ate_final_m'):8.3f} {g('rosam', 'ate_refined_m'):8.3f}  "
               + "; ".join(why))
-    print(f"{n_broken} of {len(cases)} cases break a rule")
+    judged = sum(not (breaks(f) or [""])[0].startswith("not judged") for f in cases.values())
+    print(f"{n_broken} of {judged} judged cases break a rule ({len(cases) - judged} not judged)")
     return 1 if n_broken else 0
 
 

@@ -81,12 +81,12 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
                   "odom_heading_per_m": 0.0001, "odom_heading_floor": 0.0001, "odom_states_cov": True}),
     "survey": ("a survey: 50 beacons at random on a 400 m field, each known to 2 m (priors), a vehicle on "
                "lawnmower lanes at 1.5 m/s ranging a beacon only within 40 m, so each about once or "
-               "twice, 1 m noise stated as 0.1 m",
+               "twice, 1 m noise stated as 0.1 m, its navigation stating its covariance (as a PyFG or INS log does)",
                {"trajectory": "lawnmower", "layout": "random", "n_anchors": 50, "field_size": 400.0,
                 "margin": 20.0, "speed": 1.5, "duration_s": 1900.0, "range_rate": 0.025, "max_range": 40.0,
                 "range_sigma": 1.0, "stated_sigma": 0.1, "known_anchors": True, "known_sigma": 2.0,
                 "odom_rate": 5.0, "odom_dist_noise": 0.01, "odom_heading_noise": 0.01,
-                "odom_heading_per_m": 0.0002, "odom_heading_floor": 0.0002}),
+                "odom_heading_per_m": 0.0002, "odom_heading_floor": 0.0002, "odom_states_cov": True}),
     "precise": ("near-perfect odometry and one anchor: wheel odometry 20x better than the default, stating "
                 "its covariance, an S-shaped drive at 0.5 m/s round one unknown UWB anchor (0.1 m noise) "
                 "in a 10 m field, 180 s",
