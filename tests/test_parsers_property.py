@@ -218,7 +218,8 @@ def nlink_tag_frame0(draw):
     mm = draw(st.lists(st.one_of(metres(1000, span("nlink"), negative=False), st.integers(-(1 << 23), -1)),
                        min_size=8, max_size=8))
     f = bytearray(128)
-    f[0:4] = bytes([0x55, 0x01, draw(st.integers(0, 255)), 2])
+    # byte 3: today's role or NLink V1.2's reserved byte, any value; the distances read alike
+    f[0:4] = bytes([0x55, 0x01, draw(st.integers(0, 255)), draw(st.sampled_from([2, 0xAB, 0, 255]))])
     for k, v in enumerate(mm):
         f[22 + 3 * k:25 + 3 * k] = _int24(v)
     exp = [] if _nlink_refused(mm) else [(str(k), v / 1000) for k, v in enumerate(mm) if v > 0]
@@ -288,12 +289,45 @@ def nlink_anchor_frame0(draw):
     return "nlink", bytes(_anchor_frame0(slots)), exp
 
 
+def _anchor_frame0_v12(slots, reserved: int) -> bytearray:
+    """NLink V1.2: slots of (tag, [(anchor id, mm)] x 4), slot byte 1 reserved (0)."""
+    f = bytearray(896)
+    f[0:2] = b"\x55\x00"
+    for s in range(30):
+        f[2 + 27 * s] = 0xFF
+    for s, (tag, groups) in enumerate(slots):
+        o = 2 + 27 * s
+        f[o] = tag
+        for g, (a, mm) in enumerate(groups):
+            f[o + 11 + 4 * g] = a
+            f[o + 12 + 4 * g:o + 15 + 4 * g] = _int24(mm)
+    f[893], f[894], f[895] = 0, reserved, 0xEE
+    return f
+
+
+@st.composite
+def nlink_anchor_frame0_v12(draw):
+    tags = draw(st.lists(st.integers(0, 254), min_size=1, max_size=5, unique=True))
+    slots = []
+    for t in tags:
+        ids = draw(st.lists(st.integers(0, 7), min_size=0, max_size=4, unique=True))
+        mm = draw(st.lists(metres(1000, span("nlink")), min_size=len(ids), max_size=len(ids)))
+        groups = list(zip(ids, mm)) + [(0xFF, draw(st.integers(-(1 << 23), (1 << 23) - 1)))] * (4 - len(ids))
+        slots.append((t, groups))
+    every = [mm for _, g in slots for a, mm in g if a != 0xFF]
+    refused = any(mm > span("nlink") * 1000 or mm < -NEAR_RANGE_MARGIN_M * 1000 for mm in every)
+    exp = [] if refused else [(str(a), max(mm, 0) / 1000) for _, g in slots for a, mm in g if a != 0xFF and mm != 0]
+    reserved = draw(st.integers(0, 255).filter(lambda v: v not in (1, 3)))  # see malformed()
+    return "nlink", bytes(_anchor_frame0_v12(slots, reserved)), exp
+
+
 LAYOUTS = {
     "csv": csv_record, "dwm1001 lec": dwm1001_lec, "dwm1001 les": dwm1001_les,
     "dwm1001 accelerometer": dwm1001_accel, "dwm1001-tlv": dwm1001_tlv,
     "dwm3001 SESSION_INFO_NTF": dwm3001_ntf, "dwm3001 QANI": dwm3001_qani, "trek1000 mc": trek1000_mc,
     "makerfabs": makerfabs_line, "nlink Tag_Frame0": nlink_tag_frame0, "nlink Node_Frame2/3/5": nlink_node_frame,
     "nlink Node_Frame4": nlink_node_frame4, "nlink Anchor_Frame0": nlink_anchor_frame0,
+    "nlink Anchor_Frame0 V1.2": nlink_anchor_frame0_v12,
 }
 
 
@@ -352,6 +386,27 @@ def malformed(draw, layout: str):
             struct.pack_into("<H", f, s + 11 + 2 * draw(st.integers(0, 7)), draw(st.integers(50_001, 0xFFFF)))
         else:
             f[2 + 27 * 29], f[2 + 27 * 29 + 1] = f[s], 2  # the same tag in a second slot
+        return layout, fmt, bytes(f), []
+    if layout == "nlink Anchor_Frame0 V1.2":  # no checksum: its structure and plausible fields
+        f = bytearray(record)
+        used = [2 + 27 * s for s in range(30) if f[2 + 27 * s] != 0xFF]
+        o = draw(st.sampled_from(used))
+        g = o + 11 + 4 * draw(st.integers(0, 3))
+        how = draw(st.sampled_from(["tail", "slot byte", "anchor id", "same anchor", "distance", "twice"]))
+        if how == "tail":
+            f[895] = draw(_other_than(0xEE))
+        elif how == "slot byte":  # neither V1.2's reserved 0 nor today's tag role 2 (a frame whose
+            f[o + 1] = draw(_other_than(0, 2))  # byte 894 is 1 or 3 and slot bytes 2 is today's)
+        elif how == "anchor id":
+            f[g] = draw(st.integers(8, 254))
+        elif how == "same anchor":
+            f[o + 11:o + 15], f[o + 15:o + 19] = bytes([3]) + _int24(1000), bytes([3]) + _int24(2000)
+        elif how == "distance":
+            f[g] = draw(st.integers(0, 7)) if f[g] == 0xFF else f[g]  # (a duplicate id: refused too)
+            f[g + 1:g + 4] = _int24(draw(st.one_of(st.integers(500_001, (1 << 23) - 1),
+                                                   st.integers(-(1 << 23), -501))))
+        else:
+            f[2 + 27 * 29] = f[o]  # the same tag in a second slot
         return layout, fmt, bytes(f), []
     if layout == "dwm1001-tlv":  # no checksum either: its lengths and types are what is checked
         f = bytearray(record)

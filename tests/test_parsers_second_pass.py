@@ -161,9 +161,9 @@ def test_trek1000_8_anchor_build_with_rx_power_per_anchor():
 # -- defect 4: an NLink frame whose layout is not today's is refused, not misread
 
 def _old_anchor_frame0() -> bytes:
-    """An Anchor_Frame0 of another layout (older firmware: NLink V1.2) that passes the header,
-    length and tail checks; read with today's layout its first slot's distances are the
-    issue's 650.24 m, 509.45 m and 0.13 m."""
+    """An Anchor_Frame0 of no known layout that passes the header, length and tail checks:
+    today's slot roles with the distances today's layout reads from the real NLink V1.2 frame
+    (650.24 m, 509.45 m, 0.13 m; tests/test_nlink_v12.py reads that frame right)."""
     f = bytearray(_vendor_frames()["Anchor_Frame0"])
     o = 2  # slot 0
     struct.pack_into("<8H", f, o + 11, 65024, 50945, 13, 0, 0, 0, 0, 0)
@@ -187,7 +187,6 @@ def test_nlink_anchor_frame0_of_another_layout_is_refused_loudly(tmp_path):
 
 @pytest.mark.parametrize("name,offset,value", [
     ("Tag_Frame0", 22, (600_000).to_bytes(3, "little")),  # a 600 m range: beyond LinkTrack's span
-    ("Tag_Frame0", 3, b"\x09"),  # no such role
     ("Anchor_Frame0", 3, b"\x01"),  # a slot of an anchor's report of tags that is not a tag
     ("Anchor_Frame0", 894, b"\x02"),  # a tag does not send the anchors' frame
 ])

@@ -14,13 +14,25 @@ all little-endian, distances int24 in mm unless said:
                         2 reserved, voltage, anchor count, then (anchor id, dis int24) each
     0x02, 0x03, 0x07, 0x09: other length-prefixed frames without tag-anchor ranges: skipped.
 
-A frame that passes its header, length and checksum (or tail) is then checked for today's
-layout, since older firmware (NLink V1.2's Anchor_Frame0) sends frames of the same header and
-length laid out otherwise, which read as today's give ranges like 650.24 m with no error. Roles
-must be LinkTrack roles (and a tag slot a tag, the anchors' frame an anchor's or console's),
-anchor slots distinct, every distance within the family's span. A frame that fails is refused
-whole, counted as a frame of unknown layout: once one field is misread none of it is trusted.
-NLink frames carry no version field; no older layout is read, as none is published.
+A frame that passes its header, length and checksum (or tail) is then checked for its layout.
+NLink frames carry no version field, and older firmware (NLink V1.2) sends frames of the same
+header and length laid out otherwise: its Anchor_Frame0, read as today's, gives 650.24 m,
+509.45 m and 0.13 m with no error. The V1.2 layouts, as in the vendor's V1.2 unpack example
+("LinkTrack Nlink V1.2", v1.2.1 2019-07-15; the same headers in Style71/UWBLocating_cpp):
+
+    0x00 Anchor_Frame0 V1.2  896 bytes, 0xEE tail: 30 tag slots of 27 bytes from 2 (id, 0xFF =
+                             empty; a reserved byte, 0; pos 3 x int24 mm; 4 x (anchor id, int24
+                             dis in mm), anchor id 0xFF = no anchor); 887 voltage, 889 system
+                             time, 893 id, 894 reserved, 895 tail
+    0x01 Tag_Frame0 V1.2     as today's but byte 3 reserved (today: the role); dis_arr the same
+
+The slot's second byte tells the Anchor_Frame0 layouts apart: today's tag role (2) or V1.2's
+reserved 0; a frame with both, or neither, is of no known layout. Today's layout then needs
+the sender to be an anchor or console, V1.2 its anchor ids to be 0-7 (or 0xFF) and distinct;
+both need a tag in one slot only and every distance within the family's span (a V1.2 int24
+distance no lower than the near-range margin). A Tag_Frame0 whose byte 3 is no LinkTrack role
+is V1.2's (its distances are where today's are). A frame that fails is refused whole, counted
+as a frame of unknown layout: once one field is misread none of it is trusted.
 Node_Frame2/3/5 give each range's first-path and total received power (fp_rssi, rx_rssi, in
 -0.5 dBm steps), kept as the range's signal.
 
@@ -36,7 +48,7 @@ import struct
 
 from rosam.core.events import RangeEvent, Signal
 
-from .base import LINKTRACK_SPAN_M, Parser
+from .base import LINKTRACK_SPAN_M, NEAR_RANGE_MARGIN_M, Parser
 
 FRAME_LEN = 128  # Tag_Frame0
 HEADER = b"\x55\x01"
@@ -44,6 +56,8 @@ DIS_OFFSET = 22
 N_ANCHORS = 8
 ANCHOR_FRAME_LEN, ANCHOR_TAIL = 896, 0xEE
 ROLE_ANCHOR, ROLE_TAG, ROLE_CONSOLE = 1, 2, 3
+V12_RESERVED = 0  # V1.2 Anchor_Frame0 slot byte 1 (the vendor's V1.2 frame has 0 in every used slot)
+V12_GROUPS, V12_NO_ANCHOR = 4, 0xFF
 MAX_ROLE = 6  # linktrack_role_e: node, anchor, tag, console, dt master, dt slave, monitor
 MAX_FRAME = 2048  # longer "length fields" are garbage that happens to follow a 0x55
 # function mark -> (node count offset, first node offset, node size, id size); None: no ranges
@@ -164,7 +178,7 @@ class NlinkParser(Parser):
         except UnknownLayout as e:
             self.bad("nlink: frame of unknown layout",
                      f"nlink: refused a frame 55 {frame[1]:02x} ({len(frame)} bytes) not in today's NLink layout "
-                     f"({e}); older firmware (NLink V1.2) is not read: update the module's firmware")
+                     f"({e}): neither today's layout nor NLink V1.2's")
             return []
 
     def _check_mm(self, mm: int) -> None:
@@ -191,7 +205,9 @@ class NlinkParser(Parser):
 
     def _tag_frame0(self, frame: bytes, t: float):
         tag = str(frame[2])
-        self._check_role(frame[3], "tag frame")
+        # Byte 3 is the role today and reserved in V1.2; the distances are read alike.
+        if frame[3] > MAX_ROLE:
+            self.note("nlink: NLink V1.2 frame", "nlink: read a Tag_Frame0 of NLink V1.2 (byte 3 reserved, not a role)")
         out = []
         for k in range(N_ANCHORS):
             mm = _int24(frame, DIS_OFFSET + 3 * k)
@@ -201,20 +217,42 @@ class NlinkParser(Parser):
         return out
 
     def _anchor_frame0(self, frame: bytes, t: float):
+        used = [2 + 27 * s for s in range(30) if frame[2 + 27 * s] != 0xFF]  # 0xFF: empty slot
+        tags = [frame[o] for o in used]
+        if len(set(tags)) != len(tags):
+            raise UnknownLayout("a tag in two slots")
+        second = {frame[o + 1] for o in used}
+        if second <= {V12_RESERVED} and used:
+            return self._anchor_frame0_v12(frame, t, used)
         self._check_role(frame[ANCHOR_FRAME_LEN - 2], "sender", (ROLE_ANCHOR, ROLE_CONSOLE))
-        out, seen = [], set()
-        for s in range(30):
-            o = 2 + 27 * s
-            if frame[o] == 0xFF:
-                continue  # empty slot
-            if frame[o] in seen:
-                raise UnknownLayout(f"tag {frame[o]} in two slots")
-            seen.add(frame[o])
+        out = []
+        for o in used:
             self._check_role(frame[o + 1], "tag slot", (ROLE_TAG,))
             dis = struct.unpack_from("<8H", frame, o + 11)
             for cm in dis:
                 self._check_mm(cm * 10)
             out += [RangeEvent(t, str(k), cm / 100.0, tag=str(frame[o])) for k, cm in enumerate(dis) if cm > 0]
+        return out
+
+    def _anchor_frame0_v12(self, frame: bytes, t: float, used: list[int]):
+        """NLink V1.2: per tag slot 4 (anchor id, int24 mm) groups from byte 11 of the slot."""
+        out = []
+        for o in used:
+            groups = [(frame[o + 11 + 4 * g], _int24(frame, o + 12 + 4 * g)) for g in range(V12_GROUPS)]
+            ids = [a for a, _ in groups if a != V12_NO_ANCHOR]
+            if any(a >= N_ANCHORS for a in ids) or len(set(ids)) != len(ids):
+                raise UnknownLayout(f"V1.2 anchor ids {ids}")
+            for a, mm in groups:
+                if a == V12_NO_ANCHOR:
+                    continue  # no anchor in this group: its distance field is not a range
+                if mm < -NEAR_RANGE_MARGIN_M * 1000:
+                    raise UnknownLayout(f"V1.2 distance {mm / 1000:.3f} m")
+                self._check_mm(mm)
+                r = self.near_range(mm / 1000.0, str(a)) if mm < 0 else mm / 1000.0
+                if r is not None and mm != 0:  # 0: no range, as in today's frames
+                    out.append(RangeEvent(t, str(a), r, tag=str(frame[o])))
+        if used:
+            self.note("nlink: NLink V1.2 frame", "nlink: read an Anchor_Frame0 of NLink V1.2 (older firmware)")
         return out
 
     def _node_frame(self, frame: bytes, t: float, count_at: int, first: int, size: int, id_size: int):
