@@ -158,6 +158,25 @@ def test_trek1000_8_anchor_build_with_rx_power_per_anchor():
     assert best_format([(0.0, TREK8_RXP * 3)], LiveConfig(), final=True) == "trek1000"
 
 
+# The one RX-power build whose source was found (rosam/live/formats/trek1000.py): SOS flag in the
+# mask's place, -1 for an anchor without a range, the RX power as %04x of -(dBm x 100)
+TREK8_REAL = (b"mc 00 000003e8 000007d0 ffffffff 00000fa0 00001388 ffffffff ffffffff 00001f40 0a5c 1f 00024c24"
+              b" t3:0 1fbd\r\n")
+
+
+def test_trek1000_rx_power_build_as_its_firmware_prints_it():
+    p = make_parser("trek1000")
+    ev = p.feed(TREK8_REAL * 2, 1.0)
+    assert [(e.tag, e.anchor, e.range) for e in ev[:5]] == [
+        ("3", "0", 1.0), ("3", "1", 2.0), ("3", "3", 4.0), ("3", "4", 5.0), ("3", "7", 8.0)]
+    assert {e.signal.rx_dbm for e in ev} == {-81.25} and len(ev) == 10
+    assert not p.problems  # -1 is this build's "no range", not an error
+    four = make_parser("trek1000").feed(b"mc 01 000004ec ffffffff 0000087e 00000000 6cc0 0a 00a0642b a0:2 2114\r\n", 1.0)
+    assert [(e.anchor, e.range, e.signal.rx_dbm) for e in four] == [("0", 1.26, -84.68), ("2", 2.174, -84.68),
+                                                                  ("3", 0.0, -84.68)]  # SOS 01 is no mask
+    assert best_format([(0.0, TREK8_REAL * 3)], LiveConfig(), final=True) == "trek1000"
+
+
 # -- defect 4: an NLink frame whose layout is not today's is refused, not misread
 
 def _old_anchor_frame0() -> bytes:
