@@ -47,3 +47,23 @@ def test_write_log_writes_signals():
     write_log(S(SourceMeta(name="s")), out)
     lines = [json.loads(x) for x in out.getvalue().splitlines()[1:]]
     assert lines[0]["signal"] == {"quality": 55.0} and "signal" not in lines[1]
+
+
+def test_signal_stays_through_export_of_a_device_capture_and_read_back(tmp_path):
+    """End to end: a device capture's signal quality (LinkTrack Node_Frame2 fp/rx power, the
+    TREK1000 RX-power build's power) goes into `rosam export`'s log and comes back on read."""
+    import subprocess
+    import sys
+    from rosam.live.formats import make_parser
+    from tests.test_parsers_devices import frames
+    from tests.test_parsers_second_pass import TREK8_REAL
+    for name, data, fmt in [("nlink.bin", frames()["Node_Frame2"] * 3, "nlink"), ("trek.log", TREK8_REAL * 3, "trek1000")]:
+        cap, out = tmp_path / name, tmp_path / f"{name}.jsonl"
+        cap.write_bytes(data)
+        r = subprocess.run([sys.executable, "-m", "rosam", "export", f"capture:{cap}?format={fmt}", "--out", str(out)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        back = [event_from_json(json.loads(line)) for line in out.read_text().splitlines()[1:]]
+        got = [(e.anchor, e.signal) for e in back if isinstance(e, RangeEvent)]
+        want = [(e.anchor, e.signal) for e in make_parser(fmt).feed(data, 0.0)]
+        assert got == want and all(s is not None for _, s in got), name
