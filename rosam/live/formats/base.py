@@ -40,9 +40,11 @@ NEAR_RANGE_MARGIN_M = 0.5
 
 # The longest range each radio is stated to reach (line of sight): a range beyond its
 # device's span is a misread field, not a distance, and is dropped, counted as a bad record.
-DW1000_SPAN_M = 290.0  # Decawave DW1000: "communication range up to 290 m" (DWM1001, TREK1000, DW1000 boards)
-DW3000_SPAN_M = 500.0  # DW3000 with a PA, Makerfabs MaUWB: "max range 500M"; no kit of the chip states more
-LINKTRACK_SPAN_M = 500.0  # Nooploop LinkTrack family, the longest range its modules are sold for
+# DW1000 datasheet: "Extended communications range up to 290 m @ 110 kbps" (DWM1001, TREK1000)
+DW1000_SPAN_M = 290.0
+DW3000_SPAN_M = 500.0  # Makerfabs MaUWB readme: "DW3000 with PA, max range 500M"; no DW3000 kit states more
+# No LinkTrack range figure was found (searched); 500 m is an upper bound, not a vendor figure.
+LINKTRACK_SPAN_M = 500.0
 
 
 def strip_terminal(raw: bytes) -> bytes:
