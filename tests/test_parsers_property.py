@@ -179,6 +179,18 @@ def trek1000_mc(draw):
 
 
 @st.composite
+def trek1000_rx_power_build(draw):
+    """The RX-power build (trek1000.py): SOS flag first, -1 = no range, power %04x of -(dBm x 100)."""
+    n = draw(st.sampled_from([4, 8]))
+    mm = draw(st.lists(st.one_of(metres(1000, span("trek1000"), negative=False), st.just(0xFFFFFFFF),
+                                 st.integers(0x80000000, 0xFFFFFFFE)), min_size=n, max_size=n))
+    sos, power = draw(st.integers(0, 1)), draw(st.integers(4000, 12000))
+    line = f"mc {sos:02x} {' '.join(f'{v:08x}' for v in mm)} 095f c1 00024c24 t2:0 {power:04x}\r\n"
+    exp = [(str(i), expected(v / 1000, "trek1000")) for i, v in enumerate(mm) if v < 0x80000000]
+    return "trek1000", line.encode(), exp
+
+
+@st.composite
 def makerfabs_line(draw):
     kind = draw(st.sampled_from(["from", "dist", "at", "json"]))
     hi = span("makerfabs")
@@ -325,6 +337,7 @@ LAYOUTS = {
     "csv": csv_record, "dwm1001 lec": dwm1001_lec, "dwm1001 les": dwm1001_les,
     "dwm1001 accelerometer": dwm1001_accel, "dwm1001-tlv": dwm1001_tlv,
     "dwm3001 SESSION_INFO_NTF": dwm3001_ntf, "dwm3001 QANI": dwm3001_qani, "trek1000 mc": trek1000_mc,
+    "trek1000 RX-power build": trek1000_rx_power_build,
     "makerfabs": makerfabs_line, "nlink Tag_Frame0": nlink_tag_frame0, "nlink Node_Frame2/3/5": nlink_node_frame,
     "nlink Node_Frame4": nlink_node_frame4, "nlink Anchor_Frame0": nlink_anchor_frame0,
     "nlink Anchor_Frame0 V1.2": nlink_anchor_frame0_v12,
@@ -444,7 +457,7 @@ def _range_token(layout: str, record: bytes, anchor: str) -> tuple[int, str]:
         return 0, next(g for g in text.split(";") if f",{anchor}," in g)
     if layout == "csv":
         return text.rindex(","), text.strip().split(",")[-1]
-    if layout == "trek1000 mc":
+    if layout in ("trek1000 mc", "trek1000 RX-power build"):
         f = text.split()
         return len(" ".join(f[:2 + int(anchor)])), f[2 + int(anchor)]
     if layout == "makerfabs":
