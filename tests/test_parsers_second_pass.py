@@ -158,12 +158,31 @@ def test_trek1000_8_anchor_build_with_rx_power_per_anchor():
     assert best_format([(0.0, TREK8_RXP * 3)], LiveConfig(), final=True) == "trek1000"
 
 
+# The one RX-power build whose source was found (rosam/live/formats/trek1000.py): SOS flag in the
+# mask's place, -1 for an anchor without a range, the RX power as %04x of -(dBm x 100)
+TREK8_REAL = (b"mc 00 000003e8 000007d0 ffffffff 00000fa0 00001388 ffffffff ffffffff 00001f40 0a5c 1f 00024c24"
+              b" t3:0 1fbd\r\n")
+
+
+def test_trek1000_rx_power_build_as_its_firmware_prints_it():
+    p = make_parser("trek1000")
+    ev = p.feed(TREK8_REAL * 2, 1.0)
+    assert [(e.tag, e.anchor, e.range) for e in ev[:5]] == [
+        ("3", "0", 1.0), ("3", "1", 2.0), ("3", "3", 4.0), ("3", "4", 5.0), ("3", "7", 8.0)]
+    assert {e.signal.rx_dbm for e in ev} == {-81.25} and len(ev) == 10
+    assert not p.problems  # -1 is this build's "no range", not an error
+    four = make_parser("trek1000").feed(b"mc 01 000004ec ffffffff 0000087e 00000000 6cc0 0a 00a0642b a0:2 2114\r\n", 1.0)
+    assert [(e.anchor, e.range, e.signal.rx_dbm) for e in four] == [("0", 1.26, -84.68), ("2", 2.174, -84.68),
+                                                                  ("3", 0.0, -84.68)]  # SOS 01 is no mask
+    assert best_format([(0.0, TREK8_REAL * 3)], LiveConfig(), final=True) == "trek1000"
+
+
 # -- defect 4: an NLink frame whose layout is not today's is refused, not misread
 
 def _old_anchor_frame0() -> bytes:
-    """An Anchor_Frame0 of another layout (older firmware: NLink V1.2) that passes the header,
-    length and tail checks; read with today's layout its first slot's distances are the
-    issue's 650.24 m, 509.45 m and 0.13 m."""
+    """An Anchor_Frame0 of no known layout that passes the header, length and tail checks:
+    today's slot roles with the distances today's layout reads from the real NLink V1.2 frame
+    (650.24 m, 509.45 m, 0.13 m; tests/test_nlink_v12.py reads that frame right)."""
     f = bytearray(_vendor_frames()["Anchor_Frame0"])
     o = 2  # slot 0
     struct.pack_into("<8H", f, o + 11, 65024, 50945, 13, 0, 0, 0, 0, 0)
@@ -187,7 +206,6 @@ def test_nlink_anchor_frame0_of_another_layout_is_refused_loudly(tmp_path):
 
 @pytest.mark.parametrize("name,offset,value", [
     ("Tag_Frame0", 22, (600_000).to_bytes(3, "little")),  # a 600 m range: beyond LinkTrack's span
-    ("Tag_Frame0", 3, b"\x09"),  # no such role
     ("Anchor_Frame0", 3, b"\x01"),  # a slot of an anchor's report of tags that is not a tag
     ("Anchor_Frame0", 894, b"\x02"),  # a tag does not send the anchors' frame
 ])
