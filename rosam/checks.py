@@ -24,6 +24,7 @@ def run_warnings(result, metrics: dict, config) -> list[str]:
         warnings += _internal_errors(name, run, m)
         warnings += _solver_errors(name, m)
         warnings += _start_contradicted(name, m)
+        warnings += _refine_refused(name, m)
         warnings += _stalls(name, run, m, config.run.stall_s)
         warnings += _short_trajectories(name, run, result)
         warnings += _no_ranges_used(name, run, m, result)
@@ -125,6 +126,15 @@ def _start_contradicted(name: str, m: dict) -> list[str]:
     return [f"{name}: the start pose contradicts the known anchors (heading {c['turn_deg']:+.0f} deg, "
             f"{c['turn_sigmas']:.0f} sigma; position {c['shift_m']:.2f} m, {c['shift_sigmas']:.0f} sigma): "
             "it was taken as a weak prior and the anchors fix the frame"]
+
+
+def _refine_refused(name: str, m: dict) -> list[str]:
+    """The final batch was not adopted (its cost or a group's residuals were worse than the
+    window's): the refined trajectory is the final one, and the user is told why."""
+    why = str((m.get("stats") or {}).get("refine") or "")
+    if not why.startswith("kept the smoother's estimate"):
+        return []
+    return [f"{name}: the refined trajectory is the window's final one; refine {why}"]
 
 
 def _stalls(name: str, run, m: dict, stall_s: float) -> list[str]:

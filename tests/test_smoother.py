@@ -363,3 +363,37 @@ def test_alternating_refine_converges_along_the_scale_valley():
     assert m["calibration"]["scale"] == pytest.approx(1.0, abs=0.005)
     assert m["ate_refined_m"] < 0.08
     assert m["anchor_rmse_m"] < 0.1
+
+
+def test_refine_is_refused_when_a_groups_residuals_are_worse_though_the_joint_cost_fell():
+    """Issue 22, item 5: the batch replaces the window's estimate only when the joint cost fell
+    and neither the ranges' nor the motion's cost rose beyond its own spread (sqrt(dof / 2))."""
+    import gtsam
+
+    from rosam.core.estimator import EstimatorStats
+    from rosam.smoother.refine import _cost_improved
+
+    k = gtsam.symbol("x", 0)
+    unit = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
+    motion = gtsam.NonlinearFactorGraph()
+    motion.add(gtsam.PriorFactorPoint2(k, np.array([0.0, 0.0]), unit))  # motion: x/2 . x
+    full = gtsam.NonlinearFactorGraph(motion)
+    for _ in range(8):  # eight "ranges" that want the point at 10: 4 (x - 10)^2, spread sqrt(8 / 2) = 2
+        full.add(gtsam.PriorFactorPoint2(k, np.array([10.0, 0.0]), unit))
+
+    def at(x):
+        v = gtsam.Values()
+        v.insert(k, np.array([x, 0.0]))
+        return v
+
+    def judge(x0, x1):
+        stats = EstimatorStats()
+        return _cost_improved(full, at(x0), at(x1), stats, motion, 8), stats.extra.get("refine", "")
+
+    assert judge(9.5, 9.2) == (True, "")  # joint 46.1 -> 44.9, ranges 1 -> 2.56: within their spread
+    ok, why = judge(10.0, 9.0)  # joint 50 -> 44.5, but ranges 0 -> 4
+    assert not ok and "range residuals are worse" in why
+    ok, why = judge(8.0, 9.0)  # joint 48 -> 44.5, but motion 32 -> 40.5
+    assert not ok and "motion residuals are worse" in why
+    ok, why = judge(9.0, 11.0)  # joint 44.5 -> 64.5
+    assert not ok and "batch cost" in why

@@ -11,8 +11,9 @@ kernel, plus the calibration's prior). Alternating the two is block coordinate d
 one joint cost, so its fixed point is the joint optimum's stationary point. The offset stays
 a variable of the native solve (gtsam's bias-key range factor), only the scale alternates.
 ``refine_log`` runs either solve on the smoother's parts, within a wall-time budget, and
-adopts the result only when the one joint robust cost went down (never worse than the
-smoother's own estimate).
+adopts the result only when the one joint robust cost went down and neither the ranges' nor
+the motion's residuals got worse than the window's (never worse than the smoother's own
+estimate by its own measure).
 """
 from __future__ import annotations
 
@@ -183,7 +184,8 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
     full, before = full_graph(track, log, anchors, ranges, hold)  # the joint cost, to check against
     if cfg.refine.method == "custom":
         result = levenberg_marquardt(full, before, cfg.refine.max_iterations, deadline)
-        if not (_cost_improved(full, before, result, stats, motion_graph(track, log, anchors)) and adopt(result, 0, len(track), track, anchors)):
+        if not (_cost_improved(full, before, result, stats, motion_graph(track, log, anchors), len(log.all_ranges()))
+                and adopt(result, 0, len(track), track, anchors)):
             return
         try:
             marg = gtsam.Marginals(full, result)
@@ -198,15 +200,27 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
     _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before, deadline)
 
 
-def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, motion=None) -> bool:
+def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, motion, n_ranges: int) -> bool:
+    """Is the batch consistent enough to replace the window's estimate: the joint cost lower,
+    and neither group's residuals (the ranges', the motion's) worse than the window's beyond
+    the spread of their own cost (half a chi-square: sd sqrt(dof / 2)). Otherwise the window's
+    estimate is kept and ``stats.extra["refine"]`` says why."""
     e0, e1 = graph.error(before), graph.error(after)
+    m0, m1 = motion.error(before), motion.error(after)
     stats.extra["refine_cost"] = [float(e0), float(e1)]
-    if motion is not None:
-        m0, m1 = motion.error(before), motion.error(after)
-        stats.extra["refine_motion_cost"] = [float(m0), float(m1)]
-    if math.isfinite(e1) and e1 <= e0:
+    stats.extra["refine_motion_cost"] = [float(m0), float(m1)]
+    r0, r1 = e0 - m0, e1 - m1
+    stats.extra["refine_range_cost"] = [float(r0), float(r1)]
+    why = None
+    if not (math.isfinite(e1) and e1 <= e0):
+        why = f"batch cost {e0:.6g} -> {e1:.6g}"
+    elif r1 > r0 + math.sqrt(max(n_ranges, 1) / 2.0):
+        why = f"its range residuals are worse than the window's: range cost {r0:.6g} -> {r1:.6g}"
+    elif m1 > m0 + math.sqrt(max(3 * (motion.size() or 1), 1) / 2.0):
+        why = f"its motion residuals are worse than the window's: motion cost {m0:.6g} -> {m1:.6g}"
+    if why is None:
         return True
-    stats.extra["refine"] = f"kept the smoother's estimate: batch cost {e0:.6g} -> {e1:.6g}"
+    stats.extra["refine"] = "kept the smoother's estimate: " + why
     return False
 
 
@@ -255,7 +269,7 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
         return
     for ck, c in zip(ckeys, calib):
         result.insert(ck, np.asarray(c, dtype=float))
-    if not _cost_improved(full, before, result, stats, motion_graph(track, log, anchors)) or not adopt(result, 0, n_kf, track, anchors):
+    if not _cost_improved(full, before, result, stats, motion_graph(track, log, anchors), len(R.z)) or not adopt(result, 0, n_kf, track, anchors):
         return
     for ck, cc in zip(ckeys, covs):
         anchors.calib_cov[ck] = cc
