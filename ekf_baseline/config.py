@@ -43,9 +43,16 @@ class NoiseConfig:
     range_sigma_window: int = knob(200, lo=10, hi=100000, why="innovations in the adaptive estimate")
     range_sigma_min: float = knob(0.03, lo=0.0, lo_open=True, hi=INF, hi_open=True, why="m: floor of the adaptive estimate, never an over-sure R")
     range_sigma_max: float = knob(5.0, lo=0.0, lo_open=True, hi=INF, hi_open=True, why="m: ceiling of the adaptive estimate")
+    odometry_factor_adaptive: bool = knob(True, why="the odometry's noise (model or statement) is a prior: a variance "
+                                          "factor on it is learnt from the ranges' innovations, weighted by the "
+                                          "odometry's share of each one (rosam.core.noise_scale)")
+    odometry_factor_min: float = knob(1e-3, lo=1e-9, hi=1.0, why="the factor's floor (variance): odometry at most ~30x better than its model")
+    odometry_factor_max: float = knob(1.0, lo=1.0, hi=1e9, why="the factor's ceiling (variance): 1, only a pessimistic model is corrected, since NIS above the median also comes from the EKF's own over-confidence (linearisation, anchors), which more odometry noise would not mend (plaza2: factor 5.3, online 0.71 -> 1.24 m)")
+    odometry_factor_prior: float = knob(3.0, lo=0.0, hi=1e9, why="the factor's prior weight, in fully informative ranges: a "
+                                        "few, so a survey's one range per beacon moves it (sim:survey: 50 ranges in 1900 s)")
     stated_factor_max: float = knob(100.0, lo=1.0, hi=1e6, why="a stated sigma is a prior: with range_sigma_adaptive its "
                                     "ranges' normalised innovations give the factor between their real noise and the "
-                                    "statement, kept within [1, this] (a pessimistic statement is only reported)")
+                                    "statement, kept within [1 / this, this]")
 
 
 @dataclass

@@ -29,6 +29,7 @@ import numpy as np
 
 from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
+from rosam.core.noise_scale import NoiseScale
 from rosam.core.range_noise import AdaptiveRangeSigma
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
@@ -76,13 +77,16 @@ class EKF:
                                               cfg.noise.range_sigma_max, cfg.noise.range_sigma_adaptive)
         # A stated sigma is a prior: the same estimate on innovations over the statement gives
         # the factor between the ranges' real noise and what they state (1 until it is in;
-        # survey fits give a first value, _statement_hint). Only an optimistic statement is
-        # corrected: a pessimistic one is reported (survey notes) but kept, since an EKF's
-        # linearisation already makes it over-confident (room sim: 0.039 m with the statement,
-        # 0.156 m with the data's factor of 0.5).
-        self.stated_factor = AdaptiveRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0, cfg.noise.stated_factor_max,
+        # survey fits give a first value, _statement_hint), optimistic or pessimistic. (Only
+        # an optimistic one was corrected while the odometry's noise was taken at its model's
+        # word: a pessimistic model's P left the data's factor of 0.5 over-confident, sim:room
+        # 0.039 -> 0.156 m; with the odometry's factor learnt too, 0.048 m.)
+        self.stated_factor = AdaptiveRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
                                                 cfg.noise.range_sigma_adaptive)
         self._hints: list[float] = []
+        n = cfg.noise
+        self.odom_scale = NoiseScale(n.odometry_factor_min, n.odometry_factor_max, n.odometry_factor_prior,
+                                     n.range_sigma_window, n.odometry_factor_adaptive)
         self.median = MedianPrefilter(cfg.gate.median_window, cfg.gate.median_max_age_s)
         # The last range (gated or not): its innovation, variance, NIS and whether it was used.
         self.y: float | None = None
@@ -183,6 +187,8 @@ class EKF:
     def finish(self) -> None:
         with self._lock:
             self.stats.extra["range_sigma_m"] = float(self.range_sigma.sigma)
+            if self.odom_scale.samples:
+                self.stats.extra["odometry_noise_factor"] = float(self.odom_scale.factor)
             if self.stated_factor.samples or self._hints:
                 self.stats.extra["stated_sigma_factor"] = float(self.stated_factor.sigma)
             self.stats.extra["anchors_in_state"] = len(self.anchors.index)
@@ -239,6 +245,7 @@ class EKF:
             # weak heading observation from the integrated odometry heading (seed failure 3)
             if self.kf.update(np.array([2]), np.array([1.0]), _wrap(self._heading_odom - self.kf.x[2]),
                               self.cfg.gauge.heading_sigma ** 2):
+                self._odometry_learnt(np.array([0.0, 0.0, 1.0]))
                 self._after_update()
         self._track.append(ev.t, self.kf.x[:3])
 
@@ -273,6 +280,10 @@ class EKF:
         y = z - h
         S = kf.innovation_variance(idx, H, R)
         self.y, self.S, self.nis = y, S, y * y / S
+        pred = self.prediction
+        if pred.has_odometry and S > 0.0:
+            self.odom_scale.add(y * y / S, pred.odom_factor * float(d_rob @ pred.D[:2, :2] @ d_rob) / S)
+            pred.odom_factor = self.odom_scale.factor
         if sigma:
             self.stated_factor.add(y / sigma, (S - R) / (sigma * sigma))
         else:
@@ -292,7 +303,14 @@ class EKF:
         self.accepted = kf.update(idx, H, y, R)
         if self.accepted:
             self.stats.ranges_used += 1
+            self._odometry_learnt(np.array([d_rob[0], d_rob[1], 0.0]))
             self._after_update()
+
+    def _odometry_learnt(self, h_pose: np.ndarray) -> None:
+        """The update's (I - K H) on the pose's sensitivity to the odometry factor."""
+        A = np.eye(3) - np.outer(self.kf.K[:3], h_pose)
+        D = self.prediction.D
+        self.prediction.D = A @ D @ A.T
 
     def _survey_sigma(self, stated: float | None) -> float:
         """The survey's unit: a statement times the data's factor on statements, else the

@@ -53,6 +53,18 @@ class Prediction:
                                                    cfg.odom_sigma_h_per_m, cfg.odom_sigma_h_per_rad))
         kf.set_process_noise(3, cfg.q_v ** 2)  # random walk of v, w until odometry drives them
         kf.set_process_noise(4, cfg.q_w ** 2)
+        # The odometry's noise is its model's (or statement's) times ``odom_factor``, learnt
+        # from the ranges (rosam.core.noise_scale); ``D`` is d P_pose / d odom_factor, the
+        # sensitivity of the pose covariance to it, carried like P (F D F^T + Q, and the
+        # update's (I - K H) D (I - K H)^T in the EKF).
+        self.odom_factor = 1.0
+        self.D = np.zeros((3, 3))
+
+    def _add_odometry_noise(self, Q: np.ndarray, dx_dtheta: float, dy_dtheta: float) -> np.ndarray:
+        F = np.eye(3)
+        F[0, 2], F[1, 2] = dx_dtheta, dy_dtheta
+        self.D = F @ self.D @ F.T + Q
+        return self.odom_factor * Q
 
     def _pose_noise(self, steps: float, theta: float, motion) -> np.ndarray:
         cfg = self.cfg
@@ -82,6 +94,8 @@ class Prediction:
             self._extrapolated = se2.compose(self._extrapolated, step)
             # the next increment's stated covariance covers this part of its interval too
             Q = None if self._stated else self._pose_noise(steps, theta, step)
+            if Q is not None:
+                Q = self._add_odometry_noise(Q, F[0, 2], F[1, 2])
         else:
             Q = self._pose_noise(steps, theta, None)
         self.kf.predict(robot, F[0, 2], F[1, 2], steps, Q, cv=(F[0, 3], F[1, 3], F[2, 4]))
@@ -101,7 +115,7 @@ class Prediction:
         robot[2] = _wrap(robot[2])
         steps = dt * cfg.predict_rate_hz
         Q = stated_noise(theta, cov) if cov is not None else self._pose_noise(steps, theta, rest)
-        kf.predict(robot, F[0, 2], F[1, 2], steps, Q)
+        kf.predict(robot, F[0, 2], F[1, 2], steps, self._add_odometry_noise(Q, F[0, 2], F[1, 2]))
         span = interval if interval > 0.0 else dt
         if interval > 0.0:
             self._intervals.append(interval)

@@ -23,18 +23,13 @@ def _stats(spec: str, names=("rosam", "ekf")) -> dict:
 
 @pytest.mark.parametrize("true_sigma, stated", [(0.4, 0.08), (0.05, 0.4)])
 def test_both_estimators_find_how_wrong_a_statement_is(true_sigma, stated):
-    """Ranges stating 5x less (or 8x more) than their real noise: the smoother's factor is the
-    data's within 25 %; the EKF corrects an optimistic statement the same way and keeps a
-    pessimistic one (its linearisation is over-confident already) but reports it."""
+    """Ranges stating 5x less (or 8x more) than their real noise: both estimators' factor is
+    the data's within 25 %."""
     spec = f"sim:default?duration_s=60&range_sigma={true_sigma}&stated_sigma={stated}&known_anchors=true"
     m = _stats(spec)
     want = true_sigma / stated
     assert m["rosam"]["stats"]["stated_sigma_factor"] == pytest.approx(want, rel=0.25)
-    ekf = m["ekf"]["stats"]
-    if want > 1:
-        assert ekf["stated_sigma_factor"] == pytest.approx(want, rel=0.25)
-    else:
-        assert ekf.get("stated_sigma_factor", 1.0) == 1.0
+    assert m["ekf"]["stats"]["stated_sigma_factor"] == pytest.approx(want, rel=0.25)
 
 
 def test_an_optimistic_statement_no_longer_refuses_every_range():
