@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ekf_baseline.config import EKFConfig
+from rosam.alignment import ALIGNMENTS
 from rosam.core.errors import ConfigError
 from rosam.core.knob import check_value, knob
 from rosam.core.validate import EventLimits
@@ -40,6 +41,26 @@ class RunConfig:
 
 
 @dataclass
+class EvalConfig:
+    """How estimates are scored against ground truth (never what the estimators do)."""
+
+    align: str = knob("se2", choices=ALIGNMENTS, why=(
+        "the alignment before ATE, anchor error and NEES: se2 fits rotation and translation to every "
+        "pose (the default, every table's figure), sim2 a scale too, origin puts the first pose on "
+        "the truth's, first_n fits the first align_n poses, none scores the raw estimate"))
+    align_n: int = knob(10, lo=1, why="poses first_n fits: with 1-2 poses a fit is exact and hides the drift")
+    rpe_delta_m: float = knob(10.0, lo=0.0, lo_open=True, why=(
+        "RPE per distance: the stretch of true path each pair spans (Plaza's beacons are ~10-40 m apart)"))
+    rpe_delta_s: float = knob(10.0, lo=0.0, lo_open=True, why=(
+        "RPE per time: the seconds each pair spans (about one odometry drift time constant)"))
+    time_offset_max_s: float = knob(2.0, lo=0.0, why=(
+        "the largest clock offset between estimate and truth searched for (0: not estimated); "
+        "a latency shows as an ATE that a shift of the truth would shrink"))
+    time_offset_step_s: float = knob(0.05, lo=0.0, lo_open=True, why=(
+        "the grid step of the offset search, refined by a parabola: finer costs time, not accuracy"))
+
+
+@dataclass
 class DeadReckoningConfig:
     pass
 
@@ -53,6 +74,7 @@ class Config:
     rosam: SmootherConfig = field(default_factory=SmootherConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
     input: EventLimits = field(default_factory=EventLimits)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
 
 
 def to_dict(obj) -> dict:

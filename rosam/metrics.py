@@ -1,55 +1,26 @@
 """Accuracy and cost metrics. Pure numpy; no files, no plots.
 
-ATE: position RMSE after a rigid 2-D alignment (Umeyama / Horn, rotation and translation, no
-scale) of the estimate onto ground truth interpolated at the estimate's times. Anchor error
-uses the alignment found for the trajectory, so a map that is right but rotated counts as
-right (ranges cannot observe a global rotation), while a wrong map does not.
+ATE: position RMSE after an alignment (``rosam.alignment``; by default rigid 2-D, Umeyama /
+Horn, rotation and translation, no scale) of the estimate onto ground truth interpolated at
+the estimate's times. Anchor error uses the alignment found for the trajectory, so a map that
+is right but rotated counts as right (ranges cannot observe a global rotation), while a wrong
+map does not. RPE (``rosam.rpe``), NEES (``rosam.consistency``) and the time offset between
+estimate and truth (``rosam.alignment.time_offset``) are added to each entry here.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from rosam.alignment import Rigid2D, align_rigid_2d, time_offset  # noqa: F401 - align_rigid_2d re-exported
+from rosam.alignment import align as fit_alignment
+from rosam.consistency import anchor_nees, pose_nees
 from rosam.core.estimator import Estimate, RangeCalibration
 from rosam.core.events import RangeEvent
 from rosam.core.source import GroundTruth
 from rosam.core.trajectory import Trajectory
-
-
-@dataclass(frozen=True)
-class Rigid2D:
-    """p_truth = R @ p_est + t."""
-
-    R: np.ndarray
-    t: np.ndarray
-
-    @classmethod
-    def identity(cls) -> "Rigid2D":
-        return cls(np.eye(2), np.zeros(2))
-
-    def apply(self, xy) -> np.ndarray:
-        return np.asarray(xy, dtype=float) @ self.R.T + self.t
-
-    @property
-    def angle(self) -> float:
-        return math.atan2(self.R[1, 0], self.R[0, 0])
-
-
-def align_rigid_2d(est_xy, ref_xy) -> Rigid2D:
-    """Least-squares rotation and translation taking ``est_xy`` onto ``ref_xy`` (Umeyama 1991,
-    without scale: odometry fixes the metric scale, so scale must not be fitted away)."""
-    a = np.asarray(est_xy, dtype=float)
-    b = np.asarray(ref_xy, dtype=float)
-    if len(a) < 2:
-        return Rigid2D(np.eye(2), (b.mean(0) - a.mean(0)) if len(a) else np.zeros(2))
-    ma, mb = a.mean(0), b.mean(0)
-    H = (a - ma).T @ (b - mb)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
-    return Rigid2D(R, mb - R @ ma)
+from rosam.rpe import rpe
 
 
 def rmse(err_xy) -> float:
@@ -61,23 +32,26 @@ def rmse(err_xy) -> float:
 
 def _paired(traj: Trajectory, gt: GroundTruth):
     """Estimate positions and GT interpolated at the estimate's times, inside GT's span."""
-    g = gt.trajectory
-    t0 = g.t[0] if gt.valid_from is None else max(g.t[0], gt.valid_from)
-    keep = (traj.t >= t0) & (traj.t <= g.t[-1])
-    return traj.xy[keep], g.positions_at(traj.t[keep]), traj.t[keep]
+    keep = gt.scored(traj.t)
+    return traj.xy[keep], gt.trajectory.positions_at(traj.t[keep]), traj.t[keep]
 
 
 MIN_POSES = 3  # a rigid fit of one or two poses is exact: dead reckoning without odometry scored 0.000
 
 
-def ate(traj: Trajectory, gt: GroundTruth, align: bool = True) -> tuple[float, Rigid2D]:
-    """(ATE in metres, the alignment used). NaN when the two do not overlap in time, or, when
-    aligning, fewer than MIN_POSES poses overlap."""
-    est, ref, _ = _paired(traj, gt)
-    if len(est) < (MIN_POSES if align else 1):
+def ate(traj: Trajectory, gt: GroundTruth, align: bool | str = True, n: int = 10) -> tuple[float, Rigid2D]:
+    """(ATE in metres, the alignment used). ``align``: True for SE(2) (``se2``), False for none,
+    or any of ``rosam.alignment.ALIGNMENTS`` (``n``: the poses ``first_n`` fits). NaN when the
+    two do not overlap in time, or, when fitting, fewer than MIN_POSES poses overlap."""
+    method = ("se2" if align else "none") if isinstance(align, bool) else align
+    keep = gt.scored(traj.t)
+    est, t = traj.poses[keep], traj.t[keep]
+    if len(est) < (MIN_POSES if method in ("se2", "sim2", "first_n") else 1):
         return float("nan"), Rigid2D.identity()
-    T = align_rigid_2d(est, ref) if align else Rigid2D.identity()
-    return rmse(T.apply(est) - ref), T
+    ref_xy = gt.trajectory.positions_at(t)
+    ref = gt.trajectory.poses_at(t) if method == "origin" else ref_xy
+    T = fit_alignment(est, ref, method, n)
+    return rmse(T.apply(est[:, :2]) - ref_xy), T
 
 
 def position_errors(traj: Trajectory, gt: GroundTruth, T: Rigid2D) -> tuple[np.ndarray, np.ndarray]:
@@ -137,8 +111,13 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
-def estimator_metrics(run, result) -> dict:
-    """The metrics.json entry for one estimator run (``rosam.runner.EstimatorRun``)."""
+def estimator_metrics(run, result, evaluation=None) -> dict:
+    """The metrics.json entry for one estimator run (``rosam.runner.EstimatorRun``);
+    ``evaluation``: the ``[evaluation]`` settings (``rosam.config.EvalConfig``), defaults if None."""
+    if evaluation is None:
+        from rosam.config import EvalConfig  # here: rosam.config imports every estimator's config
+        evaluation = EvalConfig()
+    how = dict(align=evaluation.align, n=evaluation.align_n)
     gt = result.source.meta.ground_truth
     est = run.final_estimate
     final = run.final if run.final is not None else Trajectory.empty()
@@ -164,31 +143,51 @@ def estimator_metrics(run, result) -> dict:
         "anchors": {a: {"x": float(v.xy[0]), "y": float(v.xy[1]),
                         "cov": None if v.cov is None else np.asarray(v.cov).tolist()}
                     for a, v in (best_est.anchors.items() if best_est else [])},
+        "alignment": None, "rpe_distance": None, "rpe_time": None,
+        "time_offset_s": None, "time_offset_ate_m": None, "pose_nees": None, "anchor_nees": None,
         "stats": stats,
     }
     if gt is None or len(gt.trajectory) == 0:
         return m
-    a_online, _ = ate(online, gt) if len(online) else (float("nan"), None)
-    a_final, T = ate(final, gt) if len(final) else (float("nan"), Rigid2D.identity())
+    a_online, T_online = ate(online, gt, **how) if len(online) else (float("nan"), Rigid2D.identity())
+    a_final, T = ate(final, gt, **how) if len(final) else (float("nan"), Rigid2D.identity())
     a_unal, _ = ate(final, gt, align=False) if len(final) else (float("nan"), None)
     m.update(ate_online_m=_num(a_online), ate_final_m=_num(a_final), ate_unaligned_m=_num(a_unal))
     if run.refined is not None and len(run.refined):
-        a_ref, T = ate(run.refined, gt)
+        a_ref, T = ate(run.refined, gt, **how)
         m["ate_refined_m"] = _num(a_ref)
     m["endpoint_error_m"] = _num(endpoint_error(best, gt, T))
     if best_est is not None and best_est.anchors and gt.anchors:
         errs = anchor_errors(best_est.anchors, gt, T)
         m["anchor_error_m"] = errs
         m["anchor_rmse_m"] = _num(math.sqrt(np.mean(np.square(list(errs.values()))))) if errs else None
+        m["anchor_nees"] = anchor_nees(best_est.anchors, gt, T)
+    m.update(_trajectory_figures(best, gt, T, evaluation))
+    if len(online):
+        m["pose_nees"] = pose_nees(online, run.online_covariances(), gt, T_online)
     return m
 
 
-def run_metrics(result) -> dict:
-    """The whole metrics.json document for a run."""
+def _trajectory_figures(best: Trajectory, gt: GroundTruth, T: Rigid2D, evaluation) -> dict:
+    """The alignment the scores used, RPE per distance and per time, and the time offset of
+    the best (refined, else final) trajectory against the truth."""
+    if len(best) == 0:
+        return {}
+    out = {"alignment": T.as_dict(),
+           "rpe_distance": rpe(best, gt, evaluation.rpe_delta_m, "m"),
+           "rpe_time": rpe(best, gt, evaluation.rpe_delta_s, "s")}
+    if evaluation.time_offset_max_s > 0:
+        dt, at = time_offset(best.t, best.xy, gt, evaluation.time_offset_max_s, evaluation.time_offset_step_s)
+        out.update(time_offset_s=_num(dt), time_offset_ate_m=_num(at))
+    return out
+
+
+def run_metrics(result, evaluation=None) -> dict:
+    """The whole metrics.json document for a run (``evaluation``: see ``estimator_metrics``)."""
     return {
         "source": result.source.meta.name,
         "duration_s": float(result.duration_s),
         "events": result.n_events,
         "input_problems": result.source.problems.as_dict(),
-        "estimators": {name: estimator_metrics(run, result) for name, run in result.runs.items()},
+        "estimators": {name: estimator_metrics(run, result, evaluation) for name, run in result.runs.items()},
     }

@@ -66,48 +66,75 @@ def effective_config(config: Config, source: Source) -> Config:
 def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str | Path | None = None,
                  refine: bool | None = None, progress: bool | None = None,
                  render: Callable[[Path, PipelineResult], dict] | None = None,
-                 stream_hash: bool = False) -> PipelineResult:
+                 stream_hash: bool = False, truth: str | Path | None = None,
+                 bag_out: str | Path | None = None) -> PipelineResult:
     """One pass of ``spec`` through ``names``; metrics; the results folder in ``out`` (and
-    ``render(folder, result)``'s files, e.g. the report) when ``out`` is given."""
+    ``render(folder, result)``'s files, e.g. the report) when ``out`` is given. ``truth``: a TUM
+    file of ground truth replacing the source's own; ``bag_out``: the run as a ROS 2 bag too."""
     source = open_source(spec, config) if isinstance(spec, str) else spec
+    truth_warnings = [use_truth_file(source.meta, truth)] if truth is not None else []
     problem = meta_problem(source.meta)
     if problem:
         raise SourceError(f"{spec if isinstance(spec, str) else source.meta.name}: {problem}")
-    truth_warning = clean_truth(source.meta)
+    truth_warnings.append(clean_truth(source.meta))
+    truth_warning = "; ".join(w for w in truth_warnings if w) or None
     folder = ResultsFolder(out) if out is not None else None
+    bag = None
     try:
+        if bag_out is not None:
+            from rosam.bagout.writer import BagOut
+            bag = BagOut(bag_out)
+            bag.truth(source.meta.ground_truth)
         label = spec if isinstance(spec, str) else source.meta.name
-        res = _compute(source, label, names, config, refine, progress, stream_hash, truth_warning)
+        res = _compute(source, label, names, config, refine, progress, stream_hash, truth_warning,
+                       on_event=bag.on_event if bag is not None else None)
+        if bag is not None:
+            res.files["bag"] = bag.finish(res.result)
+            bag = None
         if folder is not None:
             try:
                 write_results(folder.path, res.result, res.metrics, to_dict(res.config))
                 if render is not None:
-                    res.files = render(folder.path, res)
+                    res.files.update(render(folder.path, res))
                 res.out = folder.commit()
             except OSError as e:  # a full disk, a quota: the old results stay, this run's are dropped
                 raise RosamError(f"cannot write results to {out}: {e.strerror or e}; "
                                  "earlier results there are left as they were") from None
-            res.files = {k: res.out / p.name for k, p in res.files.items()}
+            res.files = {k: p if k == "bag" else res.out / p.name for k, p in res.files.items()}
             folder = None
         return res
     finally:
         if folder is not None:
             folder.abort()
+        if bag is not None:
+            bag.abort()
+
+
+def use_truth_file(meta, path: str | Path) -> str | None:
+    """``--gt FILE``: the TUM file's poses become the source's ground truth (its known anchor
+    truth kept); a warning saying how many lines were skipped, or None."""
+    from rosam.core.source import GroundTruth
+    from rosam.core.tum import read_tum_lenient
+
+    traj, bad, first = read_tum_lenient(path)
+    old = meta.ground_truth
+    meta.ground_truth = GroundTruth(traj, dict(old.anchors) if old is not None else {})
+    return f"ground truth {path}: {bad} unreadable line(s) skipped ({first})" if bad else None
 
 
 def _compute(source: Source, label: str, names, config: Config, refine, progress, stream_hash,
-             truth_warning: str | None = None) -> PipelineResult:
+             truth_warning: str | None = None, on_event=None) -> PipelineResult:
     estimators = build_estimators(names, config, source)
     result = run_estimators(
         source, estimators,
         progress=config.run.progress if progress is None else progress,
         refine=config.run.refine if refine is None else refine,
-        limits=config.input,
+        limits=config.input, on_event=on_event,
     )
     if result.n_events == 0:
         why = f" ({source.problems.summary()})" if source.problems else ""
         raise SourceError(f"source {label} gave no usable events{why}; nothing written")
-    metrics = run_metrics(result)
+    metrics = run_metrics(result, config.evaluation)
     if stream_hash:
         add_stream_hash(metrics, result)
     metrics["interrupted"] = result.interrupted
@@ -147,7 +174,8 @@ def available_estimators(names: list[str]) -> tuple[list[str], dict[str, str]]:
 
 def compare(spec, names: list[str], config, out: str | Path | None, config_path: str | None = None,
             refine: bool | None = None, progress: bool | None = None, png: bool = True,
-            rrd: bool = True, stream=None) -> PipelineResult:
+            rrd: bool = True, stream=None, truth: str | Path | None = None,
+            bag_out: str | Path | None = None) -> PipelineResult:
     """Every importable estimator in ``names`` on one pass of ``spec``; the results folder
     (trajectories, config.json, metrics.json with the stream hash) and the report in ``out``."""
     from rosam.report import write_report
@@ -162,7 +190,7 @@ def compare(spec, names: list[str], config, out: str | Path | None, config_path:
         return write_report(folder, res, res.config, config_path, skipped, png=png, rrd=rrd)
 
     res = run_pipeline(spec, ok, config, out=out, refine=refine, progress=progress, render=render,
-                       stream_hash=True)
+                       stream_hash=True, truth=truth, bag_out=bag_out)
     res.skipped = skipped
     return res
 

@@ -50,6 +50,10 @@ class EstimatorRun:
         if len(self.error_messages) < 5 or not any(m.startswith(f"{where}: ") for m in self.error_messages):
             self.error_messages.append(msg)
 
+    def last_online_cov(self) -> np.ndarray:
+        """The latest online pose's 3x3 covariance (NaN when none was given)."""
+        return np.asarray(self._online_cov[-9:], dtype=float).reshape(3, 3)
+
     def online_covariances(self) -> np.ndarray:
         """(N, 3, 3), one per online pose; all-NaN matrices where no covariance was given."""
         return np.frombuffer(self._online_cov, dtype=float).reshape(-1, 3, 3).copy()

@@ -2,7 +2,7 @@
 report.png and a rerun recording (compare.rrd) in a results folder."""
 from __future__ import annotations
 
-from rosam.commands.run import add_common
+from rosam.commands.run import add_common, common_config, pipeline_options
 from rosam.results import RESULTS_DIR, default_out_dir, folder_name, link_latest  # noqa: F401 - used by tests
 from rosam.sources import DEFAULT_SOURCE
 
@@ -24,17 +24,15 @@ def add_parser(sub) -> None:
 
 
 def main(args) -> int:
-    from rosam.config import load_config
     from rosam.estimators import parse_estimator_names
     from rosam.pipeline import compare, report_problems
     from rosam.results import summary_text
 
     names = parse_estimator_names(args.estimators)
-    config = load_config(args.config)
+    config = common_config(args)
     out = args.out or default_out_dir(args.source)
-    res = compare(args.source, names, config, out, config_path=args.config,
-                  refine=False if args.no_refine else None,
-                  progress=False if args.no_progress else None, rrd=not args.no_rrd)
+    res = compare(args.source, names, config, out, config_path=args.config, rrd=not args.no_rrd,
+                  **pipeline_options(args))
     if not args.out:
         link_latest(res.out)
     print(summary_text(res.metrics))

@@ -37,6 +37,15 @@ class GroundTruth:
     anchors: dict[str, tuple[float, float]] = field(default_factory=dict)
     valid_from: float | None = None
 
+    def scored(self, times) -> np.ndarray:
+        """Which of ``times`` the metrics score: inside the truth's span, from ``valid_from``."""
+        g = self.trajectory
+        t = np.asarray(times, dtype=float)
+        if len(g) == 0:
+            return np.zeros(len(t), dtype=bool)
+        t0 = g.t[0] if self.valid_from is None else max(g.t[0], self.valid_from)
+        return (t >= t0) & (t <= g.t[-1])
+
 
 @dataclass
 class SourceMeta:

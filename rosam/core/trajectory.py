@@ -69,6 +69,10 @@ class TrajectoryRecorder:
     def __len__(self) -> int:
         return len(self._t)
 
+    def last(self) -> tuple[float, tuple[float, float, float]]:
+        """The latest (t, pose), for writers that stream poses as they come."""
+        return self._t[-1], (self._p[-3], self._p[-2], self._p[-1])
+
     def trajectory(self) -> Trajectory:
         if not self._t:
             return Trajectory.empty()

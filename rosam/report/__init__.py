@@ -32,7 +32,7 @@ def write_report(out: Path, res, config, config_path: str | None = None, skipped
     from rosam.report.markdown import write_report_md
 
     result, meta = res.result, res.source.meta
-    views = estimator_views(result)
+    views = estimator_views(result, getattr(config, "evaluation", None))
     files: dict[str, Path] = {}
     if png:
         from rosam.report.figure import write_report_png

@@ -1,5 +1,6 @@
 """report.png: the map (truth, each estimator's path, anchors with 2-sigma ellipses), the
-position error over time and the range residual histograms, in one figure."""
+position error over time, the relative pose error over time and the range residual
+histograms, in one figure."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -107,6 +108,25 @@ def _draw_errors(ax, views: list[EstimatorView], has_gt: bool) -> None:
     ax.legend(loc="best", fontsize=8, ncol=2, framealpha=0.85)
 
 
+def _draw_rpe(ax, views: list[EstimatorView]) -> None:
+    """Translational RPE of each pair over time: where the motion, not the frame, went wrong."""
+    drawn = [v for v in views if v.rpe is not None and len(v.rpe)]
+    ax.set_title(f"relative pose error per {drawn[0].rpe_delta if drawn else 'stretch'} of path", fontsize=11)
+    if not drawn:
+        ax.text(0.5, 0.5, "no RPE: too short a path", ha="center", va="center", transform=ax.transAxes,
+                color="grey")
+        ax.set_axis_off()
+        return
+    for v in drawn:
+        ax.plot(v.rpe_t, v.rpe, color=kind_color(v.color, v.label), lw=WIDTH_PT["series"], ls=KIND_DASH[v.label],
+                label=f"{v.name} {v.label}: RMSE {_rms(v.rpe):.2f} m")
+    ax.set_xlabel("time since start (s)")
+    ax.set_ylabel("translation error (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8, ncol=2, framealpha=0.85)
+
+
 def _draw_residuals(ax, views: list[EstimatorView]) -> None:
     ax.set_title("range residuals z - predicted (final trajectory and map)", fontsize=11)
     drawn = [v for v in views if v.residuals.size]
@@ -137,13 +157,14 @@ def _draw_residuals(ax, views: list[EstimatorView]) -> None:
 
 def write_report_png(path: Path, views: list[EstimatorView], meta, title: str, dpi: int = 110) -> Path:
     Figure, FigureCanvasAgg = _matplotlib()
-    fig = Figure(figsize=(16, 9), layout="constrained")
+    fig = Figure(figsize=(16, 10), layout="constrained")
     FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1.0])
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.15, 1.0])
     _draw_map(fig.add_subplot(grid[:, 0]), views, meta)
     if meta.ground_truth is not None:
         _draw_errors(fig.add_subplot(grid[0, 1]), views, True)
-        _draw_residuals(fig.add_subplot(grid[1, 1]), views)
+        _draw_rpe(fig.add_subplot(grid[1, 1]), views)
+        _draw_residuals(fig.add_subplot(grid[2, 1]), views)
     else:  # no error to plot: the residuals, the one check left, get the whole column
         _draw_residuals(fig.add_subplot(grid[:, 1]), views)
     fig.suptitle(title, fontsize=13)

@@ -11,6 +11,7 @@ from rosam.core.estimator import Estimate
 from rosam.core.trajectory import Trajectory
 from rosam.metrics import Rigid2D, ate, position_errors, range_residuals
 from rosam.report.palette import estimator_color
+from rosam.rpe import rpe_series
 
 
 @dataclass
@@ -37,6 +38,9 @@ class EstimatorView:
     online_error: np.ndarray | None = None
     residual_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rpe_t: np.ndarray | None = None  # start of each RPE pair, seconds since the first event
+    rpe: np.ndarray | None = None  # translational RPE of each pair (m)
+    rpe_delta: str = ""  # "10 m": the stretch each pair spans
 
     @property
     def online_is_best(self) -> bool:
@@ -95,7 +99,7 @@ def _residual_times(traj: Trajectory, estimate: Estimate | None, ranges) -> np.n
     return np.array([r.t for r in ranges if r.anchor in estimate.anchors and traj.t[0] <= r.t <= traj.t[-1]])
 
 
-def estimator_view(name: str, run, result, color: str) -> EstimatorView:
+def estimator_view(name: str, run, result, color: str, evaluation=None) -> EstimatorView:
     gt = result.source.meta.ground_truth
     refined = run.refined is not None and len(run.refined) > 0
     best = run.refined if refined else (run.final if run.final is not None else Trajectory.empty())
@@ -103,12 +107,16 @@ def estimator_view(name: str, run, result, color: str) -> EstimatorView:
     online = run.online.trajectory()
     t0 = result.first_t or 0.0
     v = EstimatorView(name, color, "refined" if refined else "final", Rigid2D.identity(), best, online)
+    how = {} if evaluation is None else dict(align=evaluation.align, n=evaluation.align_n)
     if gt is not None and len(gt.trajectory) and len(best):
-        _, v.T = ate(best, gt)
+        _, v.T = ate(best, gt, **how)
         t, e = position_errors(best, gt, v.T)
         v.error_t, v.error = t - t0, e
+        delta = 10.0 if evaluation is None else evaluation.rpe_delta_m
+        t, e = rpe_series(best, gt, delta, "m")
+        v.rpe_t, v.rpe, v.rpe_delta = t - t0, e, f"{delta:g} m"
         if len(online):
-            _, T_on = ate(online, gt)
+            _, T_on = ate(online, gt, **how)
             t, e = position_errors(online, gt, T_on)
             v.online_error_t, v.online_error = t - t0, e
     v.anchors = _aligned_anchors(best_est, v.T)
@@ -117,6 +125,9 @@ def estimator_view(name: str, run, result, color: str) -> EstimatorView:
     return v
 
 
-def estimator_views(result) -> list[EstimatorView]:
+def estimator_views(result, evaluation=None) -> list[EstimatorView]:
+    """Every estimator's view; ``evaluation`` (``[evaluation]`` settings): the alignment and
+    RPE stretch the metrics used, so the picture shows what the table scores."""
     names = list(result.runs)
-    return [estimator_view(name, run, result, estimator_color(name, names)) for name, run in result.runs.items()]
+    return [estimator_view(name, run, result, estimator_color(name, names), evaluation)
+            for name, run in result.runs.items()]

@@ -18,6 +18,13 @@ METRIC_ROWS = [
     ("anchor RMSE (m)", "anchor_rmse_m", ".3f"),
     ("range residual mean (m)", "range_residual_mean_m", ".3f"),
     ("range residual std (m)", "range_residual_std_m", ".3f"),
+    ("RPE per distance, translation RMSE (m)", lambda m: (m.get("rpe_distance") or {}).get("trans_rmse_m"), ".3f"),
+    ("RPE per distance, rotation RMSE (deg)", lambda m: (m.get("rpe_distance") or {}).get("rot_rmse_deg"), ".2f"),
+    ("RPE per time, translation RMSE (m)", lambda m: (m.get("rpe_time") or {}).get("trans_rmse_m"), ".3f"),
+    ("RPE per time, rotation RMSE (deg)", lambda m: (m.get("rpe_time") or {}).get("rot_rmse_deg"), ".2f"),
+    ("time offset to truth (s)", "time_offset_s", ".3f"),
+    ("pose NEES, online (dof 3)", lambda m: (m.get("pose_nees") or {}).get("mean"), ".2f"),
+    ("anchor NEES (dof 2)", lambda m: (m.get("anchor_nees") or {}).get("mean"), ".2f"),
     ("range scale", lambda m: (m.get("calibration") or {}).get("scale"), ".4f"),
     ("range offset (m)", lambda m: (m.get("calibration") or {}).get("offset_m"), ".3f"),
     ("ranges used", "ranges_used", "d"),
@@ -71,6 +78,20 @@ def anchor_rows(metrics: dict) -> list[list[str]] | None:
                                              for a in ids]
 
 
+def evaluation_note(metrics: dict, config) -> str:
+    """What the table's figures mean, with the settings that made them."""
+    ev = getattr(config, "evaluation", None)
+    how = {"se2": "a rigid 2-D (SE(2)) alignment", "sim2": "a similarity (Sim(2), with scale) alignment",
+           "origin": "putting the first pose on the truth's", "first_n": "an SE(2) alignment of the first "
+           f"{getattr(ev, 'align_n', '?')} poses", "none": "no alignment"}.get(getattr(ev, "align", "se2"), "?")
+    rpe = (f"RPE over {ev.rpe_delta_m:g} m of true path and over {ev.rpe_delta_s:g} s, every pose starting a pair, "
+           "on the final (refined when there is one) trajectory" if ev is not None else "RPE")
+    return (f"ATE: position RMSE after {how} onto ground truth; anchor errors and NEES use the "
+            f"trajectory's alignment. {rpe}. Time offset: the shift of the truth that minimises the "
+            "aligned ATE (reported, not applied). NEES: mean e^T P^-1 e, consistent at its dof. "
+            "Residuals are over the final (refined when there is one) trajectory.")
+
+
 def versions() -> dict[str, str]:
     """Versions by package metadata: gtsam is never imported outside the smoother."""
     out = {"python": platform.python_version()}
@@ -100,9 +121,7 @@ def report_markdown(metrics: dict, meta, config, config_path: str | None, skippe
     warnings = metrics.get("warnings") or []
     if warnings:
         parts += ["", "## Warnings", ""] + [f"- {w}" for w in warnings]
-    parts += ["", "## Metrics", "", md_table(metrics_rows(metrics)), "",
-              "ATE: position RMSE after a rigid 2-D alignment onto ground truth; anchor errors use the "
-              "trajectory's alignment. Residuals are over the final (refined when there is one) trajectory."]
+    parts += ["", "## Metrics", "", md_table(metrics_rows(metrics)), "", evaluation_note(metrics, config)]
     anchors = anchor_rows(metrics)
     if anchors:
         parts += ["", md_table(anchors)]

@@ -19,10 +19,15 @@ import numpy as np
 from rosam.core.errors import SourceError
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.source import GroundTruth, Source, SourceMeta
-from rosam.core.trajectory import Trajectory
+from rosam.core.trajectory import Trajectory, wrap_angle
 
 # Plaza2's first ~225 GT poses are known to be unreliable (DATA.md).
 UNRELIABLE_GT_ROWS = {"Plaza1": 0, "Plaza2": 225}
+# Plaza2's GT heading points backwards: its median minus the direction of travel is -178 deg
+# (Plaza1: +1 deg), while the wheel odometry only ever drives forward. Positions (every ATE)
+# do not care; RPE and pose NEES express motion in the truth's heading and scored 20 m per
+# 10 m stretch with it, so the heading is turned by pi here.
+GT_HEADING_FLIPPED = {"Plaza1": False, "Plaza2": True}
 
 
 def gtsam_data_dir() -> Path:
@@ -96,8 +101,11 @@ class PlazaSource(Source):
         self._td = td[np.argsort(td[:, 0], kind="stable")]
         gt, tl, drp = mat["GT"], mat["TL"], mat["DRp"]
         skip = UNRELIABLE_GT_ROWS.get(name, 0)
+        poses = np.array(gt[:, 1:4], dtype=float)
+        if GT_HEADING_FLIPPED.get(name):
+            poses[:, 2] = wrap_angle(poses[:, 2] + np.pi)
         truth = GroundTruth(
-            trajectory=Trajectory(gt[:, 0], gt[:, 1:4]),
+            trajectory=Trajectory(gt[:, 0], poses),
             anchors={str(int(r[0])): (float(r[1]), float(r[2])) for r in tl},
             valid_from=float(gt[skip, 0]) if skip else None,
         )
