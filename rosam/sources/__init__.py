@@ -25,7 +25,7 @@ SOURCES: dict[str, tuple[str, str, bool, str]] = {
     "capture": ("rosam.sources.capture", "open_capture", True,
                 "capture:PATH[?format=NAME|auto&tag=ID&rate=HZ&tag_height=M], a raw UWB byte capture"),
     "bag": ("rosam.sources.bag", "open_bag", True,
-            "bag:PATH[?range_topic=..&odom_topic=..], ROS 1 .bag or ROS 2 bag folder"),
+            "bag:PATH[?ranges=/uwb/*/distance&odom=..&gt=/vicon/robot], ROS 1 .bag, ROS 2 bag folder, .mcap or .db3"),
     "pyfg": ("rosam.sources.pyfg", "open_pyfg", True,
              "pyfg:PATH[?robot=A], a PyFG factor graph (CORA); pyfg:goats_15 / goats_16 from the gtsam wheel"),
 }

@@ -1,6 +1,13 @@
 """ROS 1 `.bag` and ROS 2 bags (sqlite3 or MCAP), read without ROS by the rosbags package.
 
-    bag:PATH[?range_topic=/anchor_ranges&odom_topic=/wheel_odom]
+    bag:PATH[?ranges=/uwb/*/distance&odom=/wheel_odom&gt=/vicon/robot&odom_from=auto]
+
+``ranges`` (alias ``range_topic``) is one topic or a pattern over many, one per node pair, with
+the ids in the name (``rosam.sources.bag_topics``); ``odom`` (alias ``odom_topic``) the odometry
+topic; ``gt`` a ground-truth topic (PoseStamped, PoseWithCovarianceStamped, Odometry or
+TransformStamped, e.g. mocap), read once when the bag is opened, for the metrics only. The
+messages are streamed: a reorder buffer of ``input.max_time_jump_s`` of bag time puts them in
+header-stamp order, so a bag never has to fit in memory.
 
 Ranges come from ``sensor_msgs/Range`` (anchor id = ``header.frame_id``, a leading ``anchor_``
 dropped, as the seed names its frames ``anchor_i``) or from any message with ``range`` and
@@ -17,8 +24,10 @@ are found by type when not named.
 """
 from __future__ import annotations
 
+import heapq
 import math
 from contextlib import contextmanager
+from itertools import chain, count
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +35,9 @@ import numpy as np
 from rosam.core.errors import SourceError
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.se2 import between, velocity_increment
-from rosam.core.source import Source, SourceMeta
+from rosam.core.source import GroundTruth, Source, SourceMeta
+from rosam.core.trajectory import Trajectory
+from rosam.sources.bag_topics import GT_TYPES, TopicPattern, truth_pose
 
 RANGE_TYPES = ("sensor_msgs/msg/Range", "sensor_msgs/Range")
 ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
@@ -83,7 +94,10 @@ class _OdometryIntegrator:
             return None
         dt = t - last[0]
         (vx, vy, w), cov = cur[3]
-        use_twist = self.mode == "twist" or (self.mode == "auto" and not (cur[2] or last[2]))
+        use_twist = self.mode == "twist" or (self.mode == "auto" and not (cur[2] or last[2]) and dt > 0.0)
+        # (auto, both poses unset and no time between them: the equal poses say "no motion",
+        # which is what a driver's first two messages at one stamp mean; there is no interval
+        # whose velocities could say anything else)
         if use_twist:
             if not dt > 0.0:
                 return None
@@ -93,6 +107,9 @@ class _OdometryIntegrator:
         dx, dy, dth = (float(v) for v in between(last[1], pose))
         cov = velocity_increment(vx, vy, w, dt, cov)[1] if (cov is not None and dt > 0.0) else None
         return OdometryEvent(t, dx, dy, dth, cov)
+
+
+LAG_WARMUP = 64  # messages whose median stamp-to-bag-time lag is the reference for the rest
 
 
 def _anchor_id(msg) -> str:
@@ -112,30 +129,68 @@ def _is_range_type(conn) -> bool:
 
 class BagSource(Source):
     def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None, odom_from: str = "auto",
-                 max_skew_s: float = 10.0):
+                 max_skew_s: float = 10.0, gt_topic: str | None = None):
         self.path = path
         self._max_skew_s = max_skew_s
         self._odom_from = odom_from
-        self._range_topic, self._odom_topic = range_topic, odom_topic
+        self._odom_topic = odom_topic
         with self._reader() as reader:
             topics = {c.topic: c for c in reader.connections}
-            if range_topic is None:
-                found = sorted(t for t, c in topics.items() if _is_range_type(c))
-                if not found:
-                    raise SourceError(f"{path}: no range topic found (topics: {', '.join(sorted(topics)) or 'none'}); "
-                                      "name one with ?range_topic=...")
-                self._range_topic = found[0]
-            elif range_topic not in topics:
-                raise SourceError(f"{path}: no topic {range_topic} (topics: {', '.join(sorted(topics))})")
+            listing = ", ".join(sorted(topics)) or "none"
+            self._range_ids = self._range_topics(topics, range_topic, listing)
             if odom_topic is None:
-                found = sorted(t for t, c in topics.items() if c.msgtype in ODOM_TYPES)
+                found = sorted(t for t, c in topics.items() if c.msgtype in ODOM_TYPES and t != gt_topic)
                 self._odom_topic = found[0] if found else None
             elif odom_topic not in topics:
-                raise SourceError(f"{path}: no topic {odom_topic} (topics: {', '.join(sorted(topics))})")
+                raise SourceError(f"{path}: no topic {odom_topic} (topics: {listing})")
+            truth = self._read_truth(reader, topics, gt_topic, listing) if gt_topic else None
+        names = sorted(self._range_ids)
+        shown = names[0] if len(names) == 1 else f"{len(names)} topics ({range_topic})"
         super().__init__(SourceMeta(
-            name=f"bag:{path.name}", finite=True,
-            description=f"ROS bag {path.name}: ranges {self._range_topic}, odometry {self._odom_topic or 'none'}",
+            name=f"bag:{path.name}", finite=True, ground_truth=truth,
+            description=f"ROS bag {path.name}: ranges {shown}, odometry {self._odom_topic or 'none'}"
+                        + (f", truth {gt_topic}" if gt_topic else ""),
         ))
+
+    def _range_topics(self, topics: dict, pattern: str | None, listing: str) -> dict:
+        """topic -> (anchor id, robot id) from its name (None: from the message)."""
+        if pattern is None:
+            found = sorted(t for t, c in topics.items() if _is_range_type(c))
+            if not found:
+                raise SourceError(f"{self.path}: no range topic found (topics: {listing}); "
+                                  "name one with ?ranges=TOPIC or a pattern such as ?ranges=/uwb/*/distance")
+            return {found[0]: (None, None)}
+        pat = TopicPattern(pattern)
+        if pat.wild and pat.regex is None:
+            raise SourceError(f"bag option ranges={pattern}: a pattern names each of {{anchor}} and {{robot}} once")
+        out = {t: ids for t in sorted(topics) if (ids := pat.ids(t)) is not None}
+        if not out:
+            raise SourceError(f"{self.path}: no topic matches {pattern} (topics: {listing})")
+        return out
+
+    def _read_truth(self, reader, topics: dict, gt_topic: str, listing: str) -> GroundTruth:
+        """The ground-truth topic's poses, in stamp order; a message that cannot be read is counted."""
+        conn = topics.get(gt_topic)
+        if conn is None:
+            raise SourceError(f"{self.path}: no ground-truth topic {gt_topic} (topics: {listing})")
+        if conn.msgtype not in GT_TYPES:
+            raise SourceError(f"{self.path}: ground-truth topic {gt_topic} is {conn.msgtype}; expected one of "
+                              "PoseStamped, PoseWithCovarianceStamped, Odometry, TransformStamped")
+        rows = []
+        self._gt_problems = 0
+        try:
+            for c, bag_ns, raw in reader.messages(connections=[conn]):
+                try:
+                    msg = reader.deserialize(raw, c.msgtype)
+                    rows.append((_stamp(msg, bag_ns), *truth_pose(msg, c.msgtype)))
+                except Exception:  # noqa: BLE001 - counted below, with the bag's other problems
+                    self._gt_problems += 1
+        except Exception:  # noqa: BLE001 - a truncated bag: the truth read before the damage
+            self._gt_problems += 1
+        if not rows:
+            raise SourceError(f"{self.path}: ground-truth topic {gt_topic} has no readable pose")
+        a = np.array(sorted(rows))
+        return GroundTruth(Trajectory(a[:, 0], a[:, 1:4]))
 
     @contextmanager
     def _reader(self):
@@ -158,71 +213,89 @@ class BagSource(Source):
         finally:
             reader.close()
 
-    def _read_events(self):
-        out = []
+    def _rows(self):
+        """(stamp, order, event, bag time) per usable message, in the bag's order."""
         odometry = _OdometryIntegrator(self._odom_from)
+        if getattr(self, "_gt_problems", 0):
+            self.problems.add("undecodable message", f"{self.path}: {self._gt_problems} ground-truth message(s) "
+                              "could not be read")
         with self._reader() as reader:
-            wanted = [c for c in reader.connections if c.topic in (self._range_topic, self._odom_topic)]
+            wanted = [c for c in reader.connections if c.topic in self._range_ids or c.topic == self._odom_topic]
             try:
                 for conn, bag_ns, raw in reader.messages(connections=wanted):
                     try:
                         msg = reader.deserialize(raw, conn.msgtype)
-                    except Exception as e:
-                        self.problems.add("undecodable message",
-                                          f"{self.path}: {conn.topic} message skipped ({one_line(e)})")
-                        continue
-                    try:
                         row = self._event(conn, msg, bag_ns, odometry)
-                    except (AttributeError, TypeError, ValueError) as e:  # a message without the fields
+                    except Exception as e:  # noqa: BLE001 - undecodable, or a message without the fields
                         self.problems.add("undecodable message",
                                           f"{self.path}: {conn.topic} message skipped ({one_line(e)})")
                         continue
                     if row is not None:
-                        out.append((*row, bag_ns * 1e-9))
+                        yield (*row, bag_ns * 1e-9)
             except Exception as e:  # a truncated bag: keep everything read before the damage
                 self.problems.add("truncated bag", f"{self.path}: reading stopped early ({one_line(e)})")
-        out = self._stamps_agree(out)
-        out.sort(key=lambda r: (r[0], r[1]))
-        return [r[2] for r in out]
 
-    def _stamps_agree(self, rows: list) -> list:
-        """Rows whose header stamp is off the bag's receive time by more than the others' by
-        over ``input.max_time_jump_s`` are bad stamps, dropped: sorted by stamp, one stamp of
-        1e9 s went last and made "1000000000 s of data"."""
-        if len(rows) < 3:
-            return rows
-        lag = np.array([r[0] - r[3] for r in rows])
-        far = np.abs(lag - np.median(lag)) > self._max_skew_s
-        for r, bad in zip(rows, far):
-            if bad:
-                self.problems.add("bad header stamp", f"{self.path}: dropped a message stamped t={r[0]:.6f} s, "
-                                  f"{r[0] - r[3]:.6g} s off its bag time (the others: {np.median(lag):.6g} s; "
-                                  f"input.max_time_jump_s = {self._max_skew_s:g})")
-        return [r for r, bad in zip(rows, far) if not bad]
+    def _bad_stamp(self, r, ref_lag: float) -> bool:
+        """A header stamp off the bag's receive time by over ``input.max_time_jump_s`` more than
+        the others' is a bad stamp, dropped: sorted by stamp, one stamp of 1e9 s went last and
+        made "1000000000 s of data"."""
+        lag = r[0] - r[3]
+        if abs(lag - ref_lag) <= self._max_skew_s:
+            return False
+        self.problems.add("bad header stamp", f"{self.path}: dropped a message stamped t={r[0]:.6f} s, "
+                          f"{lag:.6g} s off its bag time (the others: {ref_lag:.6g} s; "
+                          f"input.max_time_jump_s = {self._max_skew_s:g})")
+        return True
+
+    def _stream(self):
+        """Events in header-stamp order (odometry before a range at the same stamp), streamed:
+        a message leaves the buffer once the bag has moved ``max_skew_s`` past its stamp, which
+        no later message can then precede without being a bad stamp itself."""
+        rows = self._rows()
+        warm = [r for _, r in zip(range(LAG_WARMUP), rows)]
+        if len(warm) < 3:  # too few to say which stamp is the odd one
+            yield from (r[2] for r in sorted(warm, key=lambda r: (r[0], r[1])))
+            return
+        ref_lag = float(np.median([r[0] - r[3] for r in warm]))
+        heap: list = []
+        seq = count()
+        for r in chain(warm, rows):
+            if self._bad_stamp(r, ref_lag):
+                continue
+            heapq.heappush(heap, (r[0], r[1], next(seq), r[2]))
+            horizon = r[3] + ref_lag - self._max_skew_s
+            while heap and heap[0][0] < horizon:
+                yield heapq.heappop(heap)[3]
+        while heap:
+            yield heapq.heappop(heap)[3]
 
     def _event(self, conn, msg, bag_ns, odometry):
         """(t, order, event) or None for one message (odometry needs two to make an increment)."""
         t = _stamp(msg, bag_ns)
-        if conn.topic == self._range_topic:
-            return t, 1, RangeEvent(t, _anchor_id(msg), float(msg.range))
+        ids = self._range_ids.get(conn.topic)
+        if ids is not None:
+            anchor, robot = ids
+            return t, 1, RangeEvent(t, anchor if anchor is not None else _anchor_id(msg), float(msg.range), tag=robot)
         ev = odometry(msg, t)
         return None if ev is None else (t, 0, ev)
 
     def __iter__(self):
         self.problems.clear()
-        return iter(self._read_events())
+        return self._stream()
 
 
 def open_bag(arg, options, config) -> Source:
     path = Path(arg)
     if not path.exists():
         raise SourceError(f"bag not found: {path}")
-    unknown = set(options) - {"range_topic", "odom_topic", "odom_from"}
+    known = {"ranges", "range_topic", "odom", "odom_topic", "odom_from", "gt"}
+    unknown = set(options) - known
     if unknown:
-        raise SourceError(f"unknown bag option '{sorted(unknown)[0]}' (known: range_topic, odom_topic, odom_from)")
+        raise SourceError(f"unknown bag option '{sorted(unknown)[0]}' (known: {', '.join(sorted(known))})")
     odom_from = options.get("odom_from", "auto")
     if odom_from not in ODOM_FROM:
         raise SourceError(f"bag option odom_from must be one of {', '.join(ODOM_FROM)}, got {odom_from!r}")
     limits = getattr(config, "input", None)
-    return BagSource(path, options.get("range_topic"), options.get("odom_topic"), odom_from,
-                     limits.max_time_jump_s if limits is not None else 10.0)
+    return BagSource(path, options.get("ranges", options.get("range_topic")),
+                     options.get("odom", options.get("odom_topic")), odom_from,
+                     limits.max_time_jump_s if limits is not None else 10.0, options.get("gt") or None)
