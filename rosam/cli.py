@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Range-only SLAM: a sliding-window iSAM2 smoother beside a reference EKF, "
                     "on real logs, simulations, ROS bags and live UWB serial streams.",
     )
+    from rosam import __version__
+    parser.add_argument("--version", action="version", version=f"rosam {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"rosam.commands.{name}").add_parser(sub)

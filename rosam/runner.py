@@ -71,7 +71,7 @@ class RunResult:
 
     @property
     def duration_s(self) -> float:
-        if self.first_t is None:
+        if self.first_t is None or self.last_t is None:
             return 0.0
         return float(self.last_t - self.first_t)
 

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rosbags.interfaces import Connection
+
 from rosam.bagout.messages import Messages, typestore
 from rosam.core.errors import RosamError
 from rosam.core.events import OdometryEvent, RangeEvent
@@ -59,9 +61,9 @@ class BagOut:
         self._writer.open()
         self.ts = typestore()
         self.msg = Messages(self.ts)
-        self._conns: dict[str, object] = {}
+        self._conns: dict[str, Connection] = {}
         self._seen: dict[str, int] = {}
-        self._odom_pose = None
+        self._odom_pose: np.ndarray | None = None
         self.skipped = 0  # messages before t = 0: a bag's log time cannot be negative
         self.counts: dict[str, int] = {}
 

@@ -33,7 +33,7 @@ def main(args) -> int:
     out = args.out or default_out_dir(args.source)
     res = compare(args.source, names, config, out, config_path=args.config, rrd=not args.no_rrd,
                   **pipeline_options(args))
-    if not args.out:
+    if not args.out and res.out is not None:
         link_latest(res.out)
     print(summary_text(res.metrics))
     print(f"event stream sha256 {res.metrics['stream_hash']} (identical for every estimator)"

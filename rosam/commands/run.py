@@ -56,7 +56,7 @@ def main(args) -> int:
     config = common_config(args)
     res = run_pipeline(args.source, names, config, out=args.out or default_out_dir(args.source),
                        **pipeline_options(args))
-    if not args.out:
+    if not args.out and res.out is not None:
         link_latest(res.out)
     print(summary_text(res.metrics))
     print(f"results in {res.out}/" + (f"; bag in {args.bag_out}" if args.bag_out else ""))

@@ -83,7 +83,7 @@ class _OdometryIntegrator:
 
     def __init__(self, mode: str):
         self.mode = mode
-        self._last = None  # (t, pose, pose set, twist)
+        self._last: tuple | None = None  # (t, pose, pose set, twist)
 
     def __call__(self, msg, t: float) -> OdometryEvent | None:
         p = msg.pose.pose
@@ -103,7 +103,7 @@ class _OdometryIntegrator:
                 return None
             (px, py, pw), _ = last[3]
             inc, cov = velocity_increment(0.5 * (vx + px), 0.5 * (vy + py), 0.5 * (w + pw), dt, cov)
-            return OdometryEvent(t, *inc, cov)
+            return OdometryEvent(t, float(inc[0]), float(inc[1]), float(inc[2]), cov)
         dx, dy, dth = (float(v) for v in between(last[1], pose))
         cov = velocity_increment(vx, vy, w, dt, cov)[1] if (cov is not None and dt > 0.0) else None
         return OdometryEvent(t, dx, dy, dth, cov)

@@ -41,6 +41,7 @@ class TopicPattern:
                 out.append(f"(?P<{name}>[^/]+)")
             pos = m.end()
         out.append(re.escape(text[pos:]))
+        self.regex: re.Pattern[str] | None
         try:
             self.regex = re.compile("".join(out) + r"\Z")
         except re.error:  # a field named twice
