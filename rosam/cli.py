@@ -15,12 +15,12 @@ import sys
 
 from rosam.core.errors import RosamError
 
-COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device", "bench", "tune"]
+COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device", "bench", "tune", "config"]
 # One-shot commands that have written and closed everything when they return: the console
 # script ends them without the interpreter's teardown (freeing every object of the run, about
 # 75 ms of a 1.6 s `rosam run plaza2`), as mypy does. Not live, sim-device, bench or tune:
 # their threads, pools and clusters are shut down by that teardown.
-QUICK_EXIT = {"compare", "run", "export", "sources", "calibrate"}
+QUICK_EXIT = {"compare", "run", "export", "sources", "calibrate", "config"}
 
 
 def build_parser() -> argparse.ArgumentParser:
