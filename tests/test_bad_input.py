@@ -289,7 +289,19 @@ def test_calibrate_odometry_plaza2_uses_the_valid_truth(capsys):
     assert rc == 0, err
     q_xy = float(next(line for line in out.splitlines() if line.startswith("q_xy")).split("=")[1])
     assert q_xy < 0.1  # was 1.07 (50x the default) from dead reckoning started at a heading off by pi
-    assert "heading" in err
+    # the source now turns Plaza2's backwards truth heading itself: nothing left to correct here,
+    # while calibrate's own correction still finds a truth whose heading points backwards
+    assert "heading" not in err
+    import numpy as np
+
+    from rosam.commands.calibrate import heading_offset
+    from rosam.config import load_config
+    from rosam.core.trajectory import Trajectory
+    from rosam.sources import open_source
+    g = open_source("plaza2", load_config()).meta.ground_truth.trajectory
+    assert abs(heading_offset(g)) < 0.1
+    flipped = Trajectory(g.t, np.column_stack([g.xy, g.poses[:, 2] + np.pi]))
+    assert abs(abs(heading_offset(flipped)) - np.pi) < 0.1
 
 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])

@@ -68,8 +68,9 @@ def valid_truth(gt):
 
 def heading_offset(traj) -> float:
     """How far the direction of travel is from the truth's own heading, as a circular mean
-    over moving steps. Plaza2's GT heading is off by pi: dead reckoning started from it drove
-    backwards, and that (not the invalid first poses: 1.07 -> 1.10) made q_xy 50x too big."""
+    over moving steps. Plaza2's shipped GT heading is off by pi (the source now turns it; another
+    truth may be too): dead reckoning started from it drove backwards, and that (not the invalid
+    first poses: 1.07 -> 1.10) made q_xy 50x too big."""
     import numpy as np
 
     d = np.diff(traj.xy, axis=0)
