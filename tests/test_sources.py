@@ -42,9 +42,16 @@ def test_plaza_counts_and_time_order(name, n_odom, n_range):
 
 
 def test_plaza2_start_heading_comes_from_drp_not_gt():
+    from rosam.sources.plaza import _load
+
     src = open_source("plaza2", load_config())
+    _, _, mat = _load("Plaza2")
+    assert src.meta.start_pose == tuple(float(v) for v in mat["DRp"][0, 1:4])
+    # the shipped GT heading is DRp's turned by pi (it points backwards); the source turns it
+    # back, so the two now agree, and the raw file's still differ by ~pi
     gt_heading = src.meta.ground_truth.trajectory.poses[0, 2]
-    assert abs(math.remainder(src.meta.start_pose[2] - gt_heading, 2 * math.pi)) > 2.5  # differ by ~pi
+    assert abs(math.remainder(src.meta.start_pose[2] - gt_heading, 2 * math.pi)) < 1e-6
+    assert abs(math.remainder(src.meta.start_pose[2] - float(mat["GT"][0, 3]), 2 * math.pi)) > 2.5
 
 
 def test_sim_default_well_formed():
