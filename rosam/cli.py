@@ -15,12 +15,12 @@ import sys
 
 from rosam.core.errors import RosamError
 
-COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device", "bench", "tune"]
+COMMANDS = ["compare", "run", "export", "sources", "calibrate", "live", "sim_device", "bench", "tune", "config"]
 # One-shot commands that have written and closed everything when they return: the console
 # script ends them without the interpreter's teardown (freeing every object of the run, about
 # 75 ms of a 1.6 s `rosam run plaza2`), as mypy does. Not live, sim-device, bench or tune:
 # their threads, pools and clusters are shut down by that teardown.
-QUICK_EXIT = {"compare", "run", "export", "sources", "calibrate"}
+QUICK_EXIT = {"compare", "run", "export", "sources", "calibrate", "config"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Range-only SLAM: a sliding-window iSAM2 smoother beside a reference EKF, "
                     "on real logs, simulations, ROS bags and live UWB serial streams.",
     )
+    from rosam import __version__
+    parser.add_argument("--version", action="version", version=f"rosam {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"rosam.commands.{name}").add_parser(sub)

@@ -81,6 +81,10 @@ class TrajectoryRecorder:
         del self._t[i:]
         del self._p[3 * i:]
 
+    def last(self) -> tuple[float, tuple[float, float, float]]:
+        """The latest (t, pose), for writers that stream poses as they come."""
+        return self._t[-1], (self._p[-3], self._p[-2], self._p[-1])
+
     def trajectory(self) -> Trajectory:
         if not self._t:
             return Trajectory.empty()
