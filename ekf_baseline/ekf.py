@@ -155,7 +155,7 @@ class EKF:
 
     def _judge_start(self, found: Start) -> None:
         """The stated start against the anchors' own: contradicted, the filter restarts from the
-        anchors' start (the held events replayed), keeping what it has recorded before it."""
+        anchors' start (the held events replayed)."""
         pose = self._track.pose_at(found.t)
         if pose is None:
             return
@@ -163,11 +163,12 @@ class EKF:
         self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s}
         if max(turn_s, shift_s) <= self.cfg.start.check_sigmas:
             return
-        stated, stats, track, t_now = self._context.start_pose, self.stats, self._track, self._t
+        stated, stats, t_now = self._context.start_pose, self.stats, self._t
+        # A fresh filter, as if no start pose had been given: the track recorded so far was
+        # dead-reckoned from the refuted pose, so it goes too (a hold records nothing before
+        # its first fix either).
         self.__init__(self.cfg, replace(self._context, start_pose=None))
         self.stats.__dict__.update(stats.__dict__)  # the new parts hold the new object: keep its identity
-        track.truncate_from(found.t)
-        self._track = track
         self.stats.extra["start_pose_contradicted"] = {
             "stated": [float(v) for v in stated], "taken": [float(found.xy[0]), float(found.xy[1]), float(found.heading)],
             "turn_deg": math.degrees(_wrap(found.heading - float(pose[2]))), "turn_sigmas": turn_s,

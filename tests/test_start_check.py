@@ -42,24 +42,22 @@ def test_start_misfit_measures_turn_and_shift_in_sigmas():
     assert max(agree.sigmas()) < 5
 
 
-def test_recorder_pose_at_and_truncate():
+def test_recorder_pose_at():
     rec = TrajectoryRecorder()
     for t in range(5):
         rec.append(float(t), (t, 0.0, 0.0))
-    assert rec.pose_at(2.5)[0] == 2.0 and rec.pose_at(-1) is None
-    rec.truncate_from(3.0)
-    assert len(rec) == 3 and rec.trajectory().t[-1] == 2.0
+    assert rec.pose_at(2.5)[0] == 2.0 and rec.pose_at(4.0)[0] == 4.0 and rec.pose_at(-1) is None
 
 
 @pytest.mark.parametrize("error", ["start_heading_error=3.14159", "start_shift_error=3"])
 def test_a_contradicting_start_pose_is_refuted_and_warned(error):
     m = _run(f"{SHORT}&{error}")
-    good = _run(SHORT)
+    good = _run(f"{SHORT}&start_pose_known=false")  # refuted, a start pose is as good as none
     for name in ("rosam", "ekf"):
         e = m["estimators"][name]
         assert "start_pose_contradicted" in e["stats"], name
         assert any(w.startswith(f"{name}: the start pose contradicts the known anchors") for w in m["warnings"])
-        # the anchors fix the frame: the track is as good as with the true start, in the
+        # the anchors fix the frame: the track is as good as with no start pose given, in the
         # anchors' frame too (unaligned), not only after the alignment that hides a frame error
         for k in ("ate_final_m", "ate_unaligned_m"):
             assert e[k] <= good["estimators"][name][k] + 0.05, (name, k)

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from array import array
-from bisect import bisect_left, bisect_right
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,12 +74,6 @@ class TrajectoryRecorder:
         """The last pose recorded at or before ``t`` (times are appended in order), or None."""
         i = bisect_right(self._t, float(t)) - 1
         return None if i < 0 else np.array(self._p[3 * i:3 * i + 3], dtype=float)
-
-    def truncate_from(self, t: float) -> None:
-        """Forget the poses recorded at or after ``t`` (a restarted filter records them again)."""
-        i = bisect_left(self._t, float(t))
-        del self._t[i:]
-        del self._p[3 * i:]
 
     def last(self) -> tuple[float, tuple[float, float, float]]:
         """The latest (t, pose), for writers that stream poses as they come."""
