@@ -82,6 +82,10 @@ def test_ranges_that_disagree_with_odometry_are_leaned_off():
     off.calibration.mode = "off"
     on = EKFConfig()
     on.calibration.mode = "off"
+    for c in (off, on):
+        # the monitor alone: the learnt odometry factor leans off these ranges too (without
+        # the monitor it takes the error from 1.53 to 1.06 m), which would hide what this shows
+        c.noise.odometry_factor_adaptive = False
     ekf_off, ekf_on = EKF(off, ctx), EKF(on, ctx)
     err_off = _run(ekf_off, odom, poses, anchors, 0.05, 0.05, scale=1.1)
     err_on = _run(ekf_on, odom, poses, anchors, 0.05, 0.05, scale=1.1)
