@@ -160,7 +160,13 @@ class EKF:
         if pose is None:
             return
         turn_s, shift_s = start_sigmas(found, pose, self.cfg.start)
-        self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s}
+        self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s,
+                                           "heading_found": found.sigma_heading < math.pi}
+        if found.sigma_heading >= math.pi:
+            # The hold gave up on the heading (no motion, or none it could fit): its start is
+            # one fix from the first ranges, which a mirror image or too few anchors can put
+            # metres off (live, 3 anchors: 5 m at "70 sigma"); not enough to overrule a pose.
+            return
         if max(turn_s, shift_s) <= self.cfg.start.check_sigmas:
             return
         stated, stats, t_now = self._context.start_pose, self.stats, self._t

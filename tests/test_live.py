@@ -123,7 +123,7 @@ def live_run(tmp_path_factory):
     live = subprocess.Popen(
         [sys.executable, "-m", "rosam", "live", "--port", info["uwb"], "--odom-port", info["odom"],
          "--estimator", ",".join(names), "--record", str(d / "run.jsonl"),  # --format auto, the default
-         "--start-pose", info["start"], "--duration", "900"],
+         "--start-pose", info["start"], "--duration", "900", "--bag-out", str(d / "run.mcap")],
         stdout=out_f, stderr=err_f, text=True)
     try:
         sim_out, sim_err = sim.communicate(timeout=600)  # its 15 s of real time, however slow the machine
@@ -196,3 +196,30 @@ def test_e2e_replay_gives_the_same_poses(live_run):
         assert len(common) > 100
         for t in common:
             assert np.allclose(last[t], [by_t[t]["x"], by_t[t]["y"], by_t[t]["theta"]], atol=1e-9), name
+
+
+def test_e2e_bag_out_has_one_pose_per_online_estimate_and_the_final_paths(live_run):
+    """`rosam live --bag-out`: every pose line live printed is a PoseWithCovarianceStamped and a
+    /tf in the bag, the input ranges and odometry are in it, and each final path is the TUM file."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    r = live_run
+    assert f"bag written to {r['dir'] / 'run.mcap'}" in r["err"], r["err"]
+    msgs: dict[str, list] = {}
+    with AnyReader([r["dir"] / "run.mcap"], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as rd:
+        for conn, t, raw in rd.messages():
+            msgs.setdefault(conn.topic, []).append((t, rd.deserialize(raw, conn.msgtype)))
+    printed = [json.loads(line) for line in r["out"].splitlines()]
+    assert msgs["/rosam/input/ranges"] and msgs["/rosam/input/odom"]
+    assert len(msgs["/tf"]) == len(printed)
+    for name in r["names"]:
+        mine = [p for p in printed if p["estimator"] == name]
+        poses = msgs[f"/rosam/{name}/pose"]
+        assert len(poses) == len(mine) > 300
+        last = poses[-1][1].pose.pose.position
+        assert (last.x, last.y) == pytest.approx((mine[-1]["x"], mine[-1]["y"]), abs=1e-9)
+        (_, path), = msgs[f"/rosam/{name}/path"]
+        tum = read_tum(r["dir"] / f"run.{name}.tum")
+        xy = np.array([[q.pose.position.x, q.pose.position.y] for q in path.poses])
+        assert len(xy) == len(tum) and np.allclose(xy, tum.poses[:, :2], atol=1e-6)

@@ -13,7 +13,8 @@ Topics (NAME each estimator):
 - ``/rosam/input/truth`` (geometry_msgs/PoseStamped): the source's ground truth, when it has one
   (``bag:FILE?gt=/rosam/input/truth`` scores the replay). A source's start pose and known
   anchors are not in the bag: a replay of a run that used them starts in its own frame.
-Stamps and log times are the source's. An odometry covariance given by the source is not
+Stamps and log times are the source's (live: the arrival stamps; its paths are the final
+trajectories only, a live source has no refine). An odometry covariance given by the source is not
 carried (it is a covariance of the increment, which Odometry has no field for).
 
 The bag is written into a staging folder beside FILE and moved in place at the end, like the
@@ -79,18 +80,22 @@ class BagOut:
 
     def on_event(self, ev, runs) -> None:
         """The runner's callback: the event as input, then each new online pose."""
-        self._input(ev)
+        self.input(ev)
         for k, (name, run) in enumerate(runs.items()):
             n = len(run.online)
             if n == self._seen.get(name, 0):
                 continue
             self._seen[name] = n
             t, pose = run.online.last()
-            self._write(f"/rosam/{name}/pose", "geometry_msgs/msg/PoseWithCovarianceStamped", t,
-                        self.msg.pose_with_covariance(t, pose, run.last_online_cov()))
-            self._write("/tf", "tf2_msgs/msg/TFMessage", t, self.msg.tf(t, pose, child_frame(name, k == 0)))
+            self.pose(name, k == 0, t, pose, run.last_online_cov())
 
-    def _input(self, ev) -> None:
+    def pose(self, name: str, first: bool, t: float, pose, cov) -> None:
+        """One online estimate: its pose with covariance and its /tf."""
+        self._write(f"/rosam/{name}/pose", "geometry_msgs/msg/PoseWithCovarianceStamped", t,
+                    self.msg.pose_with_covariance(t, pose, cov))
+        self._write("/tf", "tf2_msgs/msg/TFMessage", t, self.msg.tf(t, pose, child_frame(name, first)))
+
+    def input(self, ev) -> None:
         if isinstance(ev, RangeEvent):
             self._write("/rosam/input/ranges", "sensor_msgs/msg/Range", ev.t, self.msg.range(ev.t, ev.anchor, ev.range))
         elif isinstance(ev, OdometryEvent):
@@ -113,16 +118,24 @@ class BagOut:
 
     def finish(self, result) -> Path:
         """The paths and maps at the end of the run; the bag closed and put in place."""
-        t_end = float(result.last_t or 0.0)
+        ends = {}
         for name, run in result.runs.items():
-            for suffix, traj in (("", run.final), ("_refined", run.refined), ("_online", run.online.trajectory())):
+            best = run.refined_estimate if run.refined is not None and len(run.refined) else run.final_estimate
+            ends[name] = ({"": run.final, "_refined": run.refined, "_online": run.online.trajectory()},
+                          best.anchors if best is not None else None)
+        return self.close_with(float(result.last_t or 0.0), ends)
+
+    def close_with(self, t_end: float, ends: dict) -> Path:
+        """``ends``: {name: ({path suffix: trajectory}, anchors)}, written at ``t_end``; the bag
+        closed and put in place."""
+        for name, (paths, anchors) in ends.items():
+            for suffix, traj in paths.items():
                 if traj is not None and len(traj):
                     self._write(f"/rosam/{name}/path{suffix}", "nav_msgs/msg/Path", t_end,
                                 self.msg.path(t_end, traj.t, traj.poses))
-            best = run.refined_estimate if run.refined is not None and len(run.refined) else run.final_estimate
-            if best is not None and best.anchors:
+            if anchors:
                 self._write(f"/rosam/{name}/anchors", "visualization_msgs/msg/MarkerArray", t_end,
-                            self.msg.anchors(t_end, best.anchors, name))
+                            self.msg.anchors(t_end, anchors, name))
         self._writer.close()
         stored = next((p for p in (self.stage / "bag").iterdir() if p.suffix in SUFFIXES), None)
         if stored is None:

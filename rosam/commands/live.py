@@ -43,6 +43,8 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--start-pose", metavar="X,Y,THETA", help="the robot's start pose in the anchors' frame "
                                                             "(default: the estimators' own choice)")
+    p.add_argument("--bag-out", metavar="FILE.mcap", help="also write the run as a ROS 2 bag (.mcap or .db3): "
+                   "online poses with covariance, /tf, the input, the final paths and anchors")
     p.add_argument("--tum-dir", metavar="DIR", help="where to write the TUM trajectories "
                                                    "(default: next to the recording, else here)")
     p.set_defaults(func=main)
@@ -99,6 +101,9 @@ def main(args) -> int:
     anchors = read_anchors(args.anchors, live.anchor_sigma) if args.anchors else []
     start_pose = parse_pose(args.start_pose)
     check_start(args.odom_port, start_pose, anchors, args.duration, args.baud, args.tum_dir, args.record)
+    if args.bag_out and not str(args.bag_out).endswith((".mcap", ".db3")):
+        from rosam.core.errors import RosamError
+        raise RosamError(f"--bag-out {args.bag_out}: the name must end in .mcap (MCAP) or .db3 (sqlite3)")
     ports = Ports(args.port, args.odom_port, args.baud or live.baud, live, args.init, stop)
     try:
         from rosam.config import load_config
@@ -110,7 +115,7 @@ def main(args) -> int:
         opts = LiveOptions(port=args.port, device_format=args.format, estimators=estimator_names(args.estimator),
                            baud=args.baud, anchors=anchors, odom_port=args.odom_port, record=args.record,
                            viewer=args.viewer, init=args.init, duration_s=args.duration, tum_dir=args.tum_dir,
-                           start_pose=start_pose, viewer_host=args.viewer_host, gt=args.gt)
+                           start_pose=start_pose, viewer_host=args.viewer_host, gt=args.gt, bag_out=args.bag_out)
     except BaseException:
         ports.close()
         raise

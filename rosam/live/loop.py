@@ -58,6 +58,7 @@ class LiveOptions:
     init: bool = False
     duration_s: float | None = None
     tum_dir: str | None = None
+    bag_out: str | None = None  # --bag-out FILE.mcap|.db3: the run as a ROS 2 bag
     start_pose: tuple[float, float, float] | None = None  # where the robot starts, if known
 
 
@@ -151,8 +152,11 @@ def pose_record(name: str, est) -> dict | None:
 class EstimatorBank:
     """The estimators of one run, fed batch by batch; shared by live runs and replays."""
 
-    def __init__(self, names: list[str], config, problems: Problems, out=None, viewer=None, start_pose=None):
+    def __init__(self, names: list[str], config, problems: Problems, out=None, viewer=None, start_pose=None,
+                 bag=None):
         self.names, self.config, self.problems = names, config, problems
+        self.bag = bag  # rosam.bagout.writer.BagOut for --bag-out, or None
+        self._t_last = 0.0
         self.start_pose = start_pose
         self.out, self.viewer = out, viewer
         self.estimators: dict | None = None
@@ -174,7 +178,10 @@ class EstimatorBank:
         events = list(checked_events(batch.events, self.problems, getattr(self.config, "input", None)))
         if self.viewer is not None:
             self.viewer.ranges(batch.t, events)
-        for name, est in self.estimators.items():
+        for ev in events:
+            self._t_last = max(self._t_last, float(ev.t))
+            self._to_bag("input", ev)
+        for k, (name, est) in enumerate(self.estimators.items()):
             for ev in events:
                 est.process(ev)
             estimate = est.estimate()
@@ -190,22 +197,46 @@ class EstimatorBank:
                 self.poses.append(rec)
             if self.viewer is not None:
                 self.viewer.pose(name, estimate, est.stats)
+            self._to_bag("pose", name, k == 0, rec["t"], (rec["x"], rec["y"], rec["theta"]), rec["cov"])
+
+    def _to_bag(self, what: str, *args) -> None:
+        """A write to the --bag-out bag; one that fails (a full disk) drops the bag, never the run."""
+        if self.bag is None:
+            return
+        try:
+            getattr(self.bag, what)(*args)
+        except Exception as e:  # noqa: BLE001 - the estimates and TUM files go on without the bag
+            self._drop_bag(e)
+
+    def _drop_bag(self, e: BaseException) -> None:
+        self.failures.append(f"bag {self.bag.target} ({getattr(e, 'strerror', None) or e})")
+        self.bag.abort()
+        self.bag = None
 
     def finish(self, tum_base: Path | None, log) -> dict[str, Path]:
         written = {}
+        ends = {}
         for name, est in (self.estimators or {}).items():
             try:
                 est.finish()
                 traj = est.final_trajectory()
+                final = est.estimate()
             except Exception as e:  # noqa: BLE001 - one estimator's failure must not lose the others'
                 log(f"{name}: could not finish: {e}")
                 continue
+            ends[name] = ({"": traj}, final.anchors if final is not None else None)
             if tum_base is not None:
                 path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{name}.tum", traj, log)
                 if path is None:
                     self.failures.append(name)
                 else:
                     written[name] = path
+        if self.bag is not None:
+            try:
+                written["bag"] = self.bag.close_with(self._t_last, ends)
+            except Exception as e:  # noqa: BLE001 - said in the summary, the TUM files are written
+                log(f"cannot write the bag: {e}")
+                self._drop_bag(e)
         return written
 
 
@@ -267,12 +298,16 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
             recorder = RecordingWriter(opts.record, opts.device_format, binary, live, opts.port,
                                        opts.odom_port, opts.anchors, opts.start_pose, notice=log)
         viewer = make_viewer(opts.viewer, live, opts.estimators, opts.viewer_host, opts.gt, err)
+        bag = None
+        if opts.bag_out:
+            from rosam.bagout.writer import BagOut
+            bag = BagOut(opts.bag_out)
     except BaseException:
         ports.close()
         raise
     q: queue.Queue = queue.Queue()
     ingest = Ingest(decoder, recorder, q, log, live.max_garbage_record_bytes)
-    bank = EstimatorBank(opts.estimators, config, problems, out, viewer, opts.start_pose)
+    bank = EstimatorBank(opts.estimators, config, problems, out, viewer, opts.start_pose, bag)
     early = ports.sink.attach(ingest)
     log(f"reading {opts.port} ({opts.device_format}) into {', '.join(opts.estimators)}"
         + (f"; {early} chunk(s) read while starting up" if early else ""))
@@ -367,4 +402,4 @@ def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, writt
             log(f"{name}: {bank.n_poses[name]} poses, arrival-to-stdout latency median {percentile_ms(lat, 50):.2f} ms, "
                 f"p99 {percentile_ms(lat, 99):.2f} ms")
     for name, path in written.items():
-        log(f"{name}: trajectory written to {path}")
+        log(f"bag written to {path}" if name == "bag" else f"{name}: trajectory written to {path}")
