@@ -122,7 +122,10 @@ def test_known_anchors_are_used():
     known = tuple(KnownAnchor(a, x, y, 0.05) for a, (x, y) in ANCHORS.items())
     sm = Smoother(FINE(), EstimatorContext(start_pose=tuple(truth[0, 1:]), known_anchors=known))
     feed(sm, events)
-    assert sm.stats.extra["startup_s"] < 1.0  # no waiting for multilateration
+    # no waiting for multilateration, only for the start check's startup.heading_after_m of
+    # motion (1.5 m, 2 s here): the stated start pose is judged against the known anchors
+    assert sm.stats.extra["startup_s"] < 3.0
+    assert "start_pose_contradicted" not in sm.stats.extra and "start_check" in sm.stats.extra
     assert position_rmse(sm.final_trajectory(), truth) < 0.2
 
 
