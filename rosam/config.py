@@ -26,9 +26,9 @@ from rosam.sources.sim_config import SimConfig
 
 @dataclass
 class RunConfig:
-    refine: bool = True  # final global batch solve for finite sources (smoother only)
-    use_known_anchors: bool = True  # hand the source's known anchors to the estimators
-    progress: bool = True
+    refine: bool = knob(True, why="the smoother's final global batch over the whole log, finite sources only (--no-refine)")
+    use_known_anchors: bool = knob(True, why="hand the source's known anchors to the estimators (off: every anchor from the data)")
+    progress: bool = knob(True, why="a progress bar on the terminal (--no-progress)")
     stall_s: float = knob(1.0, lo=0.0, lo_open=True, why=(
         "one process() call longer than this is flagged as a stall: the table's p99 hid an "
         "18.8 s call with 64 anchors"))

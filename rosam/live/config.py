@@ -15,12 +15,12 @@ class LiveConfig:
     anchor_sigma: float = knob(0.1, lo=0.0, hi=1000.0, why="0 locks the device's anchors; negative is no sigma")
     # Tag (robot antenna) height for the 3-D -> 2-D range projection, m. None: from the device's
     # own POS/est field, else estimated from ranges to anchors of known 3-D position; never 0 by default.
-    tag_height: float | None = knob(None, lo=-1000.0, hi=1000.0)
+    tag_height: float | None = knob(None, lo=-1000.0, hi=1000.0, why="the 3-D -> 2-D projection's tag height (m); None: the device's own, else estimated from the ranges")
     # Ranges held while the tag height is still unknown; beyond this many they are passed on as
     # measured (3-D), counted, so a setup with no anchor heights is not silent.
     height_hold_ranges: int = knob(200, lo=0, hi=100000, why="bounds the wait for a tag height estimate")
     # Which tag's ranges feed the estimators when a stream carries several (None: the first seen).
-    tag: str | None = None
+    tag: str | None = knob(None, why="which tag's ranges feed the estimators when a stream carries several (None: the first seen)")
     # `--format auto`: bytes looked at before saying that no known format was found.
     sniff_bytes: int = knob(4096, lo=64, hi=1 << 20, why="how long auto-detection waits before reporting")
     # A stream that gave no range in this many bytes is reported while it runs (no silent zeros).
@@ -34,7 +34,7 @@ class LiveConfig:
                                why="a 'line' longer than this without a newline is garbage")
     # first retry delay after an unplug; doubles per failure
     reconnect_backoff_s: float = knob(0.05, lo=0.0, lo_open=True, hi=60.0, why="0 spins on a missing device")
-    reconnect_backoff_max_s: float = knob(1.0, lo=0.0, lo_open=True, hi=600.0)
+    reconnect_backoff_max_s: float = knob(1.0, lo=0.0, lo_open=True, hi=600.0, why="the retry delay doubles up to this: a replugged device is back within it")
     # serial read timeout: bounds how late a stop request is seen
     read_timeout_s: float = knob(0.05, lo=0.0, lo_open=True, hi=2.0,
                                  why="over 2 s a Ctrl-C is no longer seen within the promised 2 s")
@@ -56,7 +56,7 @@ class LiveConfig:
     viewer_pose_hz: float = knob(5.0, lo=0.1, hi=100.0, why="pose, ellipse and series samples per second")
     viewer_grpc_port: int = knob(9876, lo=1, hi=65535, why="rerun's log server (the browser connects to it)")
     viewer_web_port: int = knob(9090, lo=1, hi=65535, why="the web viewer's files")
-    viewer_memory_limit: str = "256MB"  # rerun's server buffer for late viewers; oldest dropped beyond
+    viewer_memory_limit: str = knob("256MB", why="rerun's server buffer for late viewers; the oldest data is dropped beyond it")
 
 
 def live_knob_problem(live: LiveConfig, changed) -> str | None:

@@ -21,25 +21,25 @@ SCENARIO_NAMES = tuple(SCENARIOS)  # so the loader can check [sim] scenario
 
 @dataclass
 class SimConfig:
-    scenario: str = knob("default", choices=SCENARIO_NAMES)  # used when the source is plain `sim`
-    seed: int = knob(0, lo=0, hi=2**63 - 1)
-    duration_s: float = knob(120.0, lo=0.0, lo_open=True, hi=1e7)
+    scenario: str = knob("default", choices=SCENARIO_NAMES, why="used when the source is plain `sim`")
+    seed: int = knob(0, lo=0, hi=2**63 - 1, why="every random stream of the run is drawn from this: same seed, same events")
+    duration_s: float = knob(120.0, lo=0.0, lo_open=True, hi=1e7, why="length of the simulated run (s)")
 
     # anchors, placed in the field [0, field_size] x [0, field_size_y]
-    n_anchors: int = knob(4, lo=1, hi=1000)
-    layout: str = knob("square", choices=LAYOUTS)  # square: evenly round the field's edge (4 -> corners); grid; random
-    field_size: float = knob(5.0, lo=0.0, lo_open=True, hi=1e5)  # m, along x
+    n_anchors: int = knob(4, lo=1, hi=1000, why="anchors in the field")
+    layout: str = knob("square", choices=LAYOUTS, why="square: evenly round the field's edge (4 -> corners); grid; random")
+    field_size: float = knob(5.0, lo=0.0, lo_open=True, hi=1e5, why="m, along x")
     field_size_y: float = knob(0.0, lo=0.0, hi=1e5, why="the field's extent along y (m): a room is "
                                "rarely square; 0: field_size (a square field)")
 
     # trajectory: the robot laps a closed path (see sim_paths.py)
-    trajectory: str = knob("s", choices=TRAJECTORIES)  # s | zigzag | loop | lawnmower | random
-    margin: float = knob(1.0, lo=0.0, hi=1e5)  # how far the path reaches beyond the anchors (m)
-    speed: float = knob(0.4, lo=0.0, lo_open=True, hi=100.0)  # cruise speed (m/s)
-    max_turn_rate: float = knob(1.0, lo=0.0, lo_open=True, hi=100.0)  # rad/s; the robot slows down in turns tighter than speed/this
-    whole_laps: bool = True  # adjust the speed (at most +25 %) so the run ends where it started
-    lanes: int = knob(0, lo=0, hi=1000)  # lawnmower lanes (0: 6)
-    waypoints: int = knob(8, lo=2, hi=1000)  # random family: number of random waypoints
+    trajectory: str = knob("s", choices=TRAJECTORIES, why="s | zigzag | loop | lawnmower | random")
+    margin: float = knob(1.0, lo=0.0, hi=1e5, why="how far the path reaches beyond the anchors (m)")
+    speed: float = knob(0.4, lo=0.0, lo_open=True, hi=100.0, why="cruise speed (m/s)")
+    max_turn_rate: float = knob(1.0, lo=0.0, lo_open=True, hi=100.0, why="rad/s; the robot slows down in turns tighter than speed/this")
+    whole_laps: bool = knob(True, why="adjust the speed (at most +25 %) so the run ends where it started")
+    lanes: int = knob(0, lo=0, hi=1000, why="lawnmower lanes (0: 6)")
+    waypoints: int = knob(8, lo=2, hi=1000, why="random family: number of random waypoints")
 
     # platform: how the body is oriented on the path (both off: a differential drive, heading
     # along the path, no sideways motion; the seed's robot and every stream before these existed)
@@ -52,32 +52,32 @@ class SimConfig:
 
     # wheel odometry: sigma = fraction * |motion| + floor, per odometry step (with slip or a
     # holonomic platform, the distance noise applies to dx and to dy, each with its own draw)
-    odometry: bool = True
-    odom_rate: float = knob(10.0, lo=0.0, lo_open=True, hi=1000.0)  # Hz
-    odom_dist_noise: float = knob(0.05, lo=0.0, hi=10.0)  # fraction of the distance driven
-    odom_dist_floor: float = knob(0.001, lo=0.0, hi=10.0)  # m
-    odom_heading_noise: float = knob(0.05, lo=0.0, hi=10.0)  # fraction of the heading change
-    odom_heading_per_m: float = knob(0.02, lo=0.0, hi=10.0)  # rad per metre driven (wheel slip)
-    odom_heading_floor: float = knob(0.002, lo=0.0, hi=10.0)  # rad
-    odom_scale: float = knob(1.0, lo=0.0, lo_open=True, hi=10.0)  # reported distance = odom_scale * true (wheel radius error)
-    odom_heading_scale: float = knob(1.0, lo=-10.0, hi=10.0)  # reported heading change = this * true (track width error)
+    odometry: bool = knob(True, why="odometry events at all (off: ranges only)")
+    odom_rate: float = knob(10.0, lo=0.0, lo_open=True, hi=1000.0, why="Hz")
+    odom_dist_noise: float = knob(0.05, lo=0.0, hi=10.0, why="fraction of the distance driven")
+    odom_dist_floor: float = knob(0.001, lo=0.0, hi=10.0, why="m")
+    odom_heading_noise: float = knob(0.05, lo=0.0, hi=10.0, why="fraction of the heading change")
+    odom_heading_per_m: float = knob(0.02, lo=0.0, hi=10.0, why="rad per metre driven (wheel slip)")
+    odom_heading_floor: float = knob(0.002, lo=0.0, hi=10.0, why="rad")
+    odom_scale: float = knob(1.0, lo=0.0, lo_open=True, hi=10.0, why="reported distance = odom_scale * true (wheel radius error)")
+    odom_heading_scale: float = knob(1.0, lo=-10.0, hi=10.0, why="reported heading change = this * true (track width error)")
     odom_states_cov: bool = knob(False, why=(
         "each odometry event states the covariance its noise was drawn with (a PyFG edge, a ROS "
         "twist covariance): an honest statement of the odometry's quality"))
 
     # ranges: measured = range_scale * true + range_offset + N(0, range_sigma) [+ NLOS bias]
-    range_rate: float = knob(20.0, lo=0.0, lo_open=True, hi=1000.0)  # Hz per anchor, polled round-robin
-    range_sigma: float = knob(0.08, lo=0.0, hi=100.0)  # m
-    range_scale: float = knob(1.0, lo=0.0, lo_open=True, hi=10.0)
-    range_offset: float = knob(0.0, lo=-100.0, hi=100.0)  # m
-    max_range: float = knob(0.0, lo=0.0, hi=1e5)  # m; anchors farther than this give no range (0: no limit)
-    nlos_rate: float = knob(0.0, lo=0.0, hi=1.0)  # fraction of ranges with a non-line-of-sight positive bias
-    nlos_min: float = knob(1.0, lo=0.0, hi=1000.0)  # m, bias drawn uniformly in [nlos_min, nlos_max]
-    nlos_max: float = knob(5.0, lo=0.0, hi=1000.0)  # m
-    dropout: float = knob(0.0, lo=0.0, hi=1.0)  # probability that a range is missing
-    burst_rate: float = knob(0.0, lo=0.0, hi=100.0)  # dropout bursts per anchor per second (all of its ranges lost)
-    burst_s: float = knob(2.0, lo=0.0, lo_open=True, hi=1e5)  # mean burst length (s, exponential)
-    time_jitter_s: float = knob(0.0, lo=0.0, hi=10.0)  # std of the range stamp error (s), clipped at 4 sigma
+    range_rate: float = knob(20.0, lo=0.0, lo_open=True, hi=1000.0, why="Hz per anchor, polled round-robin")
+    range_sigma: float = knob(0.08, lo=0.0, hi=100.0, why="m")
+    range_scale: float = knob(1.0, lo=0.0, lo_open=True, hi=10.0, why="measured = range_scale x true + range_offset: an uncalibrated ranger's scale")
+    range_offset: float = knob(0.0, lo=-100.0, hi=100.0, why="m")
+    max_range: float = knob(0.0, lo=0.0, hi=1e5, why="m; anchors farther than this give no range (0: no limit)")
+    nlos_rate: float = knob(0.0, lo=0.0, hi=1.0, why="fraction of ranges with a non-line-of-sight positive bias")
+    nlos_min: float = knob(1.0, lo=0.0, hi=1000.0, why="m, bias drawn uniformly in [nlos_min, nlos_max]")
+    nlos_max: float = knob(5.0, lo=0.0, hi=1000.0, why="m")
+    dropout: float = knob(0.0, lo=0.0, hi=1.0, why="probability that a range is missing")
+    burst_rate: float = knob(0.0, lo=0.0, hi=100.0, why="dropout bursts per anchor per second (all of its ranges lost)")
+    burst_s: float = knob(2.0, lo=0.0, lo_open=True, hi=1e5, why="mean burst length (s, exponential)")
+    time_jitter_s: float = knob(0.0, lo=0.0, hi=10.0, why="std of the range stamp error (s), clipped at 4 sigma")
     range_tail_dof: float = knob(0.0, lo=0.0, hi=1000.0, why=(
         "heavy-tailed range noise: Student-t with this many degrees of freedom, scaled by range_sigma "
         "(acoustic multipath; 0: Gaussian)"))
@@ -86,8 +86,8 @@ class SimConfig:
         "below the real noise it is an optimistic statement, above it a pessimistic one"))
 
     # anchors known before the run (tape survey): positions are truth + N(0, known_sigma)
-    known_anchors: bool = False
-    known_sigma: float = knob(0.1, lo=0.0, hi=1000.0)  # m
+    known_anchors: bool = knob(False, why="the anchors are given to the estimators, each at truth + N(0, known_sigma) (a tape survey)")
+    known_sigma: float = knob(0.1, lo=0.0, hi=1000.0, why="m")
     start_pose_known: bool = knob(True, why="the source states the robot's true start pose; off, "
                                   "the estimators start where a live run does, with none")
     start_heading_error: float = knob(0.0, lo=-7.0, hi=7.0, why="the stated start heading is the "
