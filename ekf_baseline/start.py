@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class StartHold:
         self.cfg = cfg
         self._finder = StartFinder(known_xy, window_s=cfg.window_s, range_sigma=range_sigma)
         self._heading = HeadingFromMotion(cfg.heading_baseline_m, range_sigma)
-        self._first = None  # (t, StartFix)
+        self._first: tuple[float, Any] | None = None  # (t, StartFix)
         self._held: list[Event] = []
 
     def add(self, event: Event) -> Start | None:

@@ -164,7 +164,8 @@ class _Batches:
     """Groups of tasks on one runner, each group's values collected until it is complete."""
 
     def __init__(self, runner: TaskRunner, objective: str):
-        self.runner, self.objective, self.open = runner, objective, {}
+        self.runner, self.objective = runner, objective
+        self.open: dict = {}
 
     def submit(self, tag, tasks) -> None:
         self.open[tag] = {"left": len(tasks), "values": {}}

@@ -19,6 +19,8 @@ format in the same bytes; each chunk is then written as text when it is text, el
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import base64
 import dataclasses
 import json
@@ -49,7 +51,7 @@ class RecordingWriter:
 
     def __init__(self, path: str | Path, device_format: str, binary: bool | None, live: LiveConfig,
                  port: str | None = None, odom_port: str | None = None,
-                 file_anchors: list[KnownAnchor] = (), start_pose=None, notice=None):
+                 file_anchors: Sequence[KnownAnchor] = (), start_pose=None, notice=None):
         self.path = Path(path)
         self.binary = binary
         self.notice = notice or (lambda msg: None)

@@ -9,6 +9,8 @@ Pure Python, no matplotlib or rerun import.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 # Matplotlib's tab10, assigned by name to the estimators rosam knows, in order to the rest.
 TAB10 = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf"]
 ESTIMATOR_COLORS = {"rosam": "#1f77b4", "ekf": "#ff7f0e", "deadreckoning": "#2ca02c"}
@@ -69,7 +71,7 @@ def shades(base: str, n: int) -> list[str]:
     return [mix(base, -0.35 + 0.8 * i / (n - 1)) for i in range(n)]
 
 
-def legend_markdown(entries: list[tuple[str, str]], notes: list[str] = ()) -> str:
+def legend_markdown(entries: list[tuple[str, str]], notes: Sequence[str] = ()) -> str:
     """A markdown legend for rerun's TextDocumentView: one line per (colour, text)."""
     lines = [f"- *{COLOR_NAMES.get(c, c)}*: {text}" for c, text in entries]
     return "\n".join(lines + [""] + [f"{n}  " for n in notes])

@@ -7,6 +7,8 @@ rotation, so a 2-sigma ellipse is drawn as its outline, a closed line strip.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from rosam.report.geometry import ellipse_points
@@ -53,5 +55,5 @@ def series_points(rr, color: str, name: str):
     return rr.SeriesPoints(colors=[rgb(color)], names=name, marker_sizes=[POINT_PT["series"]])
 
 
-def legend(rr, entries: list[tuple[str, str]], notes: list[str] = ()):
+def legend(rr, entries: list[tuple[str, str]], notes: Sequence[str] = ()):
     return rr.TextDocument(legend_markdown(entries, notes), media_type=rr.MediaType.MARKDOWN)

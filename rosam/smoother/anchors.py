@@ -115,7 +115,7 @@ class Anchors:
     def fixed(self, limit: int | None = None) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Buffered anchors the initialiser can now fix: (anchor, xy, prior covariance), at
         most ``limit`` (the rest are asked again at the next keyframe)."""
-        out = []
+        out: list[tuple[str, np.ndarray, np.ndarray]] = []
         solves = self.init.solves
         names = list(self.buffer)
         k = self._turn % max(len(names), 1)  # a budget cut starts the next call where it stopped

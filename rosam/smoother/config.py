@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from rosam.core.knob import knob
 
-_POS = dict(lo=0.0, lo_open=True, hi=math.inf, hi_open=True)  # > 0 and finite
-_NONNEG = dict(lo=0.0, hi=math.inf, hi_open=True)  # >= 0 and finite
+_POS: dict[str, Any] = dict(lo=0.0, lo_open=True, hi=math.inf, hi_open=True)  # > 0 and finite
+_NONNEG: dict[str, Any] = dict(lo=0.0, hi=math.inf, hi_open=True)  # >= 0 and finite
 
 
 @dataclass

@@ -76,7 +76,9 @@ def write_pyfg(source: Source, out: TextIO, events: Iterable[Event] | None = Non
     pose = np.array(meta.start_pose if meta.start_pose is not None else (0.0, 0.0, 0.0), dtype=float)
     t0 = evs[0].t if evs else 0.0
     poses = [(t0, pose.copy())]  # (time, dead-reckoned pose)
-    edges, ranges, first_at = [], [], {}
+    edges: list = []
+    ranges: list = []
+    first_at: dict = {}
     for ev in evs:
         if isinstance(ev, OdometryEvent):
             pose = integrate(pose, ev)
