@@ -95,7 +95,7 @@ class EKF:
         self.accepted: bool | None = None
         self._t: float | None = None  # last processed event time
         self._heading_odom = float(start[2])
-        self._track = TrajectoryRecorder()
+        self._track = TrajectoryRecorder(spill=not context.finite)  # live: its rows on disk, memory flat
         known = {str(a.id): (a.x, a.y, a.sigma) for a in context.known_anchors}
         for aid, v in cfg.anchors.known.items():
             if str(aid) not in known and len(v) >= 2:

@@ -36,7 +36,7 @@ class DeadReckoning:
         self.stats = EstimatorStats()
         self._pose = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
         self._t: float | None = None
-        self._track = TrajectoryRecorder()
+        self._track = TrajectoryRecorder(spill=not context.finite)  # live: rows on disk
 
     def process(self, event: Event) -> None:
         if self._t is not None and event.t < self._t:

@@ -1,11 +1,11 @@
 """Timed 2-D trajectories (x, y, theta) and interpolation on them."""
 from __future__ import annotations
 
-from array import array
-from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
+
+from rosam.core.spill import SpillRows
 
 
 def wrap_angle(a):
@@ -56,31 +56,34 @@ class Trajectory:
 
 
 class TrajectoryRecorder:
-    """Appends poses one at a time into flat double arrays: 32 bytes a pose, no per-pose
-    Python objects, so a day-long live run stays small."""
+    """Appends poses one at a time into flat double rows: 32 bytes a pose, no per-pose Python
+    objects; with ``spill`` (a live source) all but the newest chunk on disk
+    (rosam.core.spill), so a day-long live run's memory stays flat."""
 
-    def __init__(self):
-        self._t = array("d")
-        self._p = array("d")
+    def __init__(self, spill: bool = False):
+        self._rows = SpillRows(4, spill)  # t, x, y, theta
 
     def append(self, t: float, pose) -> None:
-        self._t.append(float(t))
-        self._p.extend((float(pose[0]), float(pose[1]), float(pose[2])))
+        self._rows.append((float(t), float(pose[0]), float(pose[1]), float(pose[2])))
 
     def __len__(self) -> int:
-        return len(self._t)
+        return len(self._rows)
 
     def pose_at(self, t: float):
         """The last pose recorded at or before ``t`` (times are appended in order), or None."""
-        i = bisect_right(self._t, float(t)) - 1
-        return None if i < 0 else np.array(self._p[3 * i:3 * i + 3], dtype=float)
+        if not self._rows:
+            return None
+        R = self._rows.array()
+        i = int(np.searchsorted(R[:, 0], float(t), side="right")) - 1
+        return None if i < 0 else R[i, 1:].copy()
 
     def last(self) -> tuple[float, tuple[float, float, float]]:
         """The latest (t, pose), for writers that stream poses as they come."""
-        return self._t[-1], (self._p[-3], self._p[-2], self._p[-1])
+        r = self._rows.last()
+        return float(r[0]), (float(r[1]), float(r[2]), float(r[3]))
 
     def trajectory(self) -> Trajectory:
-        if not self._t:
+        if not self._rows:
             return Trajectory.empty()
-        return Trajectory(np.frombuffer(self._t, dtype=float).copy(),
-                          np.frombuffer(self._p, dtype=float).reshape(-1, 3).copy())
+        R = self._rows.array()
+        return Trajectory(R[:, 0].copy(), R[:, 1:].copy())

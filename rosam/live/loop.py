@@ -134,6 +134,27 @@ class Ingest:
         self.log(f"{port} port back after a gap of {gap_s:.2f} s")
 
 
+class LatencyRing:
+    """The newest ``size`` latencies (s) in one array allocated up front: its memory is the
+    same from the first pose on. (A deque of Python floats cost 32 bytes a sample and grew
+    until it was full, 100,000 samples a quarter of an hour into a live run, 6 MB for two
+    estimators: most of the soak's RSS rise.)"""
+
+    def __init__(self, size: int):
+        self._a = np.zeros(max(int(size), 1))
+        self._n = 0  # samples appended in all
+
+    def append(self, x: float) -> None:
+        self._a[self._n % len(self._a)] = x
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, len(self._a))
+
+    def values(self) -> np.ndarray:
+        return self._a[: len(self)]
+
+
 def pose_record(name: str, est) -> dict | None:
     if est is None:
         return None
@@ -158,7 +179,7 @@ class EstimatorBank:
         self.estimators: dict | None = None
         # the summary's latency percentiles: over the newest poses only, so a long run's memory stays flat
         keep = getattr(getattr(config, "live", None), "latency_samples", 100_000)
-        self.latencies: dict[str, deque] = {n: deque(maxlen=keep) for n in names}
+        self.latencies: dict[str, LatencyRing] = {n: LatencyRing(keep) for n in names}
         self.n_poses: dict[str, int] = {n: 0 for n in names}
         self.poses: list[dict] = []
         self.keep_poses = out is None
@@ -234,7 +255,8 @@ def check_estimators(names: list[str]) -> None:
 
 
 def percentile_ms(values, q) -> float:
-    return float(np.percentile(np.asarray(values) * 1e3, q)) if values else math.nan
+    values = values.values() if isinstance(values, LatencyRing) else np.asarray(values)
+    return float(np.percentile(values * 1e3, q)) if len(values) else math.nan
 
 
 def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out=sys.stdout, err=sys.stderr,

@@ -52,7 +52,8 @@ class Smoother:
         start = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
         noise = RangeNoise(cfg.range, self.stats)  # taken from the data: the track reads it
         self.track = Track(cfg.window, cfg.odometry, noise, start,
-                           np.diag([s.first_pose_sigma_xy ** 2] * 2 + [s.first_pose_sigma_theta ** 2]))
+                           np.diag([s.first_pose_sigma_xy ** 2] * 2 + [s.first_pose_sigma_theta ** 2]),
+                           spill=not context.finite)  # live: the final trajectory's rows on disk
         self.anchors = Anchors(cfg, known, self.stats, noise)
         # Records for refine() only when it can run: a finite source and keep_history. A live
         # (infinite) source keeps only what the window needs, so memory stays flat.

@@ -17,6 +17,7 @@ import numpy as np
 
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.range_noise import MIN_SAMPLES, AdaptiveRangeSigma
+from rosam.core.spill import SpillRows
 from rosam.core.trajectory import Trajectory
 
 from .config import OdometryConfig, WindowConfig
@@ -32,9 +33,11 @@ KEYFRAME_SLACK = 0.9
 
 class Track:
     def __init__(self, window: WindowConfig, odometry: OdometryConfig, range_noise,
-                 start: np.ndarray, start_cov: np.ndarray):
+                 start: np.ndarray, start_cov: np.ndarray, spill: bool = False):
         """``range_noise``: the sigma of ranges that state none, its ``.sigma`` read as each
-        range is placed (estimated online: rosam.core.range_noise), or a constant (m)."""
+        range is placed (estimated online: rosam.core.range_noise), or a constant (m).
+        ``spill`` (a live source): the per-event rows of the final trajectory go to a
+        temporary file as they come (rosam.core.spill), so memory does not grow with them."""
         if isinstance(range_noise, (int, float)):
             range_noise = AdaptiveRangeSigma(float(range_noise), MIN_SAMPLES, 0.0, math.inf, enabled=False)
             range_noise.stated_factor = 1.0  # a stated sigma as it is
@@ -55,10 +58,9 @@ class Track:
         self.t_range: float | None = None  # the newest range's time (range-only tracking)
         self.pending: list[RangeEvent] = []
         self.distance = 0.0  # driven so far
-        # (t, keyframe, relative pose) at every odometry event, for the final trajectory
-        self._t = array("d")
-        self._k = array("q")
-        self._rel = Rows(3)
+        # (t, keyframe, relative pose x, y, theta) at every odometry event, for the final
+        # trajectory: inputs, final when appended (only the keyframes move), so they can spill.
+        self._ev = SpillRows(5, spill)
         self._step = Rows(3)  # keyframe i -> i+1 odometry
         self.on_first_keyframe = lambda t: None  # the smoother enters known anchors there
 
@@ -93,9 +95,8 @@ class Track:
         cov = ev.cov_matrix() if ev.cov is not None else self.motion.step_cov(math.hypot(ev.dx, ev.dy), ev.dtheta)
         self.inc.add(step, cov)
         self.t_odo = ev.t
-        self._t.append(ev.t)
-        self._k.append(len(self.kf_pose) - 1)
-        self._rel.append(self.inc.xyt)
+        x, y, th = self.inc.xyt
+        self._ev.append((ev.t, len(self.kf_pose) - 1, x, y, th))
         if ev.t - self.kf_t[-1] >= self.wcfg.keyframe_s or self.inc.distance >= self.wcfg.keyframe_m:
             yield self.new_keyframe(ev.t)
 
@@ -146,9 +147,7 @@ class Track:
                 sv = self.ocfg.accel_sigma * math.sqrt((dt1 + dt) / 3.0)
                 rec.cv = (rec.i - 1, dt1, dt, sv, self.ocfg.random_walk_theta_sigma * math.sqrt(dt))
             yield rec
-            self._t.append(ev.t)
-            self._k.append(len(self.kf_pose) - 1)
-            self._rel.append((0.0, 0.0, 0.0))
+            self._ev.append((ev.t, len(self.kf_pose) - 1, 0.0, 0.0, 0.0))
         th = self.kf_pose[-1][2]
         for r in self.pending:
             back = self._to_body(-v * (self.kf_t[-1] - r.t), th)
@@ -207,7 +206,7 @@ class Track:
 
     def finish(self, t_last: float):
         yield from self.flush(force=True)
-        if self.kf_pose and (self.inc.distance > 0 or self._t and self._t[-1] > self.kf_t[-1]):
+        if self.kf_pose and (self.inc.distance > 0 or self._ev and self._ev.last()[0] > self.kf_t[-1]):
             yield self.new_keyframe(t_last)
 
     # ------------------------------------------------------------------ keyframes
@@ -264,10 +263,12 @@ class Track:
         if not self.kf_pose:
             return Trajectory.empty()
         P = self.kf_pose.array().copy()
-        if not self._t:
+        if not self._ev:
             return Trajectory(np.array(self.kf_t), P)
-        k = np.frombuffer(self._k, dtype=np.int64)
-        rel = self._rel.array()
+        E = self._ev.array()
+        ev_t = np.ascontiguousarray(E[:, 0])
+        k = E[:, 1].astype(np.int64)
+        rel = np.ascontiguousarray(E[:, 2:5])
         fwd = compose_many(P[k], rel)
         # Blend with the pose reached backwards from the next keyframe, so the path is
         # continuous where a keyframe's correction would otherwise jump.
@@ -279,16 +280,16 @@ class Track:
             back = compose_many(P[kn + 1], between_many(step, rel[has_next]))
             kf_t = np.frombuffer(self.kf_t, dtype=float)
             t0, t1 = kf_t[kn], kf_t[kn + 1]
-            w = np.clip((np.frombuffer(self._t, dtype=float)[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
+            w = np.clip((ev_t[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
             f = fwd[has_next]
             dth = (back[:, 2] - f[:, 2] + np.pi) % (2 * np.pi) - np.pi
             out[has_next, :2] = (1 - w)[:, None] * f[:, :2] + w[:, None] * back[:, :2]
             out[has_next, 2] = (f[:, 2] + w * dth + np.pi) % (2 * np.pi) - np.pi
-        t = np.concatenate([[self.kf_t[0]], np.frombuffer(self._t, dtype=float)])
+        t = np.concatenate([[self.kf_t[0]], ev_t])
         poses = np.vstack([P[:1], out])
         ok = np.all(np.isfinite(poses), axis=1)
         return Trajectory(t[ok], poses[ok])
 
     def nbytes(self) -> int:
         """Bytes of the outputs that grow with the log by design (for benchmarks)."""
-        return len(self._t) * 40 + len(self.kf_t) * 56
+        return len(self._ev) * 40 + len(self.kf_t) * 56
