@@ -74,7 +74,7 @@ def _finite_estimate(est) -> bool:
 def test_estimator_never_raises_never_nan_never_blocks(name, case):
     events, context = case
     config = Config()
-    config.rosam.refine_max_s = 5.0  # bound the final batch on these tiny streams
+    config.rosam.refine.max_linearisations = 1_000_000  # bound the final batch (work: the same on any machine)
     est = make_estimator(name, config, context)
     for ev in checked_events(events, Problems()):
         t0 = time.perf_counter()

@@ -272,12 +272,36 @@ def test_straight_start_far_from_anchors_holds_the_calibration_until_the_path_be
     assert abs(m["calibration"]["scale"] - 1.0) < 0.02
 
 
-def test_refine_stops_at_its_time_budget_and_never_raises_the_cost():
+def _refined(overrides):
     events, truth = circle_events(duration=60.0)
-    sm = Smoother(FINE(refine=dict(max_s=1e-9)),
-                  EstimatorContext(start_pose=tuple(truth[0, 1:]), finite=True))
+    sm = Smoother(FINE(refine=overrides), EstimatorContext(start_pose=tuple(truth[0, 1:]), finite=True))
     feed(sm, events)
-    tr = sm.refine()
+    return sm, sm.refine(), truth
+
+
+def test_refine_stops_at_its_work_budget_deterministically_and_never_raises_the_cost():
+    # A budget of work (factor linearisations), not of wall time: the batch stops at the same
+    # iterate on any machine, so two runs give the same bits.
+    full, _, _ = _refined({})
+    spent = full.stats.extra["refine_linearisations"]
+    assert "refine_out_of_work" not in full.stats.extra and spent > 0
+    small = max(1, spent // 4)
+    runs = [_refined(dict(max_linearisations=small)) for _ in range(2)]
+    for sm, tr, truth in runs:
+        assert sm.stats.extra["refine_out_of_work"] is True
+        assert "refine_timed_out" not in sm.stats.extra
+        assert sm.stats.extra["refine_linearisations"] < spent
+        e0, e1 = sm.stats.extra["refine_cost"]
+        assert e1 <= e0
+        assert np.all(np.isfinite(tr.poses)) and position_rmse(tr, truth) < 0.3
+    (a, ta, _), (b, tb, _) = runs
+    np.testing.assert_array_equal(ta.poses, tb.poses)
+    assert a.stats.extra["refine_cost"] == b.stats.extra["refine_cost"]
+    assert a.stats.extra["refine_linearisations"] == b.stats.extra["refine_linearisations"]
+
+
+def test_refine_stops_at_its_time_safety_net_and_never_raises_the_cost():
+    sm, tr, truth = _refined(dict(max_s=1e-9))
     assert sm.stats.extra["refine_timed_out"] is True
     e0, e1 = sm.stats.extra["refine_cost"]
     assert e1 <= e0

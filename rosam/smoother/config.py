@@ -254,8 +254,18 @@ class RefineConfig:
     max_outer: int = knob(12, lo=1, hi=1000, why="alternations")
     max_iterations: int = knob(100, lo=1, hi=100000, why="LM iterations per solve (also the "
                                "start-up batch)")
-    max_s: float = knob(30.0, lo=0.0, hi=math.inf, why="wall-time budget (s; 0: none): at the "
-                        "limit the best estimate so far is kept")
+    max_linearisations: int = knob(2_000_000, lo=1, hi=10 ** 12, why="work budget of the "
+                                   "whole batch, in factor linearisations (LM iterations x "
+                                   "factors, summed over the alternations; best so far kept): "
+                                   "stops at the same point on any machine, so the refined "
+                                   "figures do not depend on its speed. Every regression case "
+                                   "finishes within it: the most, sim:random with 20 % NLOS, "
+                                   "spends 0.62 M, Plaza1 0.16 M (stats.refine_linearisations); "
+                                   "a pathological log stops at about 3x that")
+    max_s: float = knob(0.0, lo=0.0, hi=math.inf, why="wall-time safety net (s; 0: none, the "
+                        "default): at the limit the best estimate so far is kept. Where it "
+                        "stops depends on the machine's speed and load, so the refined "
+                        "figures do too: max_linearisations is the deterministic bound")
 
 
 @dataclass

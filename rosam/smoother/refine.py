@@ -10,7 +10,8 @@ fixed geometry, (s, b) is a weighted linear least squares (one IRLS step of the 
 kernel, plus the calibration's prior). Alternating the two is block coordinate descent on the
 one joint cost, so its fixed point is the joint optimum's stationary point. The offset stays
 a variable of the native solve (gtsam's bias-key range factor), only the scale alternates.
-``refine_log`` runs either solve on the smoother's parts, within a wall-time budget, and
+``refine_log`` runs either solve on the smoother's parts, within a work budget (factor
+linearisations, the same on any machine; a wall-time limit only as an opt-in safety net), and
 adopts the result only when the one joint robust cost went down and neither the ranges' nor
 the motion's residuals got worse than the window's (never worse than the smoother's own
 estimate by its own measure).
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from .graph import L, X, adopt, full_graph, levenberg_marquardt, motion_graph
+from .graph import L, X, WorkBudget, adopt, full_graph, levenberg_marquardt, motion_graph
 
 
 @dataclass
@@ -92,7 +93,7 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
                        calib: np.ndarray, read_state, noise, kernel: str, k: float,
                        prior_mean: np.ndarray, prior_cov: np.ndarray, calibrate: bool = True,
                        max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5,
-                       deadline: float | None = None):
+                       deadline: float | None = None, budget: WorkBudget | None = None):
     """Solve the batch by alternation. ``base_graph``: every factor but the ranges (no
     calibration variables); ``values``: poses and anchors; ``read_state(values)`` -> (poses
     (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
@@ -102,8 +103,9 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
     RangeFactorWithTransformBias2D and b / s a variable; only the scale is held per solve
     (odometry fixes the metric scale, so it couples weakly), and (s, b) are then re-fitted
     jointly in closed form. Returns (values (with the bias keys), graph of the last solve,
-    calibration (M, 2), calibration covariances, outer iterations). ``deadline``
-    (time.monotonic()) stops the alternation and the LM inside it when reached."""
+    calibration (M, 2), calibration covariances, outer iterations). ``budget`` (work, shared
+    by every solve of the alternation) or ``deadline`` (time.monotonic()) stops the
+    alternation and the LM inside it when reached."""
     covs = [prior_cov.copy() for _ in range(len(calib))]
     graph = base_graph
     n_outer = 0
@@ -130,7 +132,7 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
             graph.add(gtsam.RangeFactorWithTransformBias2D(
                 int(R.pose_key[i]), int(R.anchor_key[i]), bias_key(int(R.calib[i])), float(zc[i]),
                 noise(float(sc[i])), gtsam.Pose2(float(R.offset[i, 0]), float(R.offset[i, 1]), 0.0)))
-        values = levenberg_marquardt(graph, v, max_iterations, deadline)
+        values = levenberg_marquardt(graph, v, max_iterations, deadline, budget)
         for m in range(M):
             calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
         if not calibrate:
@@ -152,7 +154,7 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
         change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
         calib = new
-        if change < tol or (deadline is not None and time.monotonic() >= deadline):
+        if change < tol or _out_of_budget(deadline, budget):
             break
         # Block coordinate descent creeps along the scale-geometry valley (the step shrinks
         # by a nearly constant ratio, ~0.95 per outer iteration on a noisy sim): extrapolate
@@ -180,10 +182,14 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
     """One batch over every factor of the log, from the smoother's estimate; updates keyframes,
     anchors and calibration when the joint robust cost went down. ``on_error(e, solver=True)``
     is told of every solver error met on the way (a marginal refused, say)."""
+    # The work budget is what bounds the batch: it stops at the same point on any machine.
+    # The wall-time limit (off by default) is a safety net whose stop depends on the machine.
+    budget = WorkBudget(cfg.refine.max_linearisations)
     deadline = time.monotonic() + cfg.refine.max_s if cfg.refine.max_s > 0 and math.isfinite(cfg.refine.max_s) else None
     full, before = full_graph(track, log, anchors, ranges, hold)  # the joint cost, to check against
     if cfg.refine.method == "custom":
-        result = levenberg_marquardt(full, before, cfg.refine.max_iterations, deadline)
+        result = levenberg_marquardt(full, before, cfg.refine.max_iterations, deadline, budget)
+        _budget_stats(stats, cfg, budget, deadline)
         if not (_cost_improved(full, before, result, stats, motion_graph(track, log, anchors), len(log.all_ranges()))
                 and adopt(result, 0, len(track), track, anchors)):
             return
@@ -197,7 +203,22 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
             on_error(e, solver=True)
         anchors.publish()
         return
-    _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before, deadline)
+    _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before,
+                 deadline, budget)
+
+
+def _out_of_budget(deadline: float | None, budget: WorkBudget | None) -> bool:
+    return (budget is not None and budget.spent) or (deadline is not None and time.monotonic() >= deadline)
+
+
+def _budget_stats(stats, cfg, budget: WorkBudget, deadline: float | None) -> None:
+    """What the batch spent (to size the budget against real logs) and whether a limit cut it
+    short: ``refine_out_of_work`` (deterministic), ``refine_timed_out`` (machine-dependent)."""
+    stats.extra["refine_linearisations"] = int(cfg.refine.max_linearisations - budget.left)
+    if budget.spent:
+        stats.extra["refine_out_of_work"] = True
+    if deadline is not None and time.monotonic() >= deadline:
+        stats.extra["refine_timed_out"] = True
 
 
 def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, motion, n_ranges: int) -> bool:
@@ -238,7 +259,8 @@ def range_arrays(recs, anchors, cindex) -> RangeArrays:
         calib=np.fromiter((cindex[anchors.key(r.anchor)] for r in recs), dtype=np.int64, count=n))
 
 
-def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, noise, full, before, deadline) -> None:
+def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, noise, full, before, deadline,
+                 budget) -> None:
     n_kf = len(track)
     ckeys = list(anchors.calib)
     R = range_arrays(log.all_ranges(), anchors, {ck: m for m, ck in enumerate(ckeys)})
@@ -261,10 +283,9 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
         motion_graph(track, log, anchors), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
         np.array([1.0, 0.0]), hold.cov() if hold.held else anchors.calib_prior_cov(),
         calibrate=r.calibrate and not hold.held, max_outer=cfg.refine.max_outer,
-        max_iterations=cfg.refine.max_iterations, deadline=deadline)
+        max_iterations=cfg.refine.max_iterations, deadline=deadline, budget=budget)
     stats.extra["refine_outer_iterations"] = n_outer
-    if deadline is not None and time.monotonic() >= deadline:
-        stats.extra["refine_timed_out"] = True
+    _budget_stats(stats, cfg, budget, deadline)
     if not (np.all(np.isfinite(calib)) and np.all(calib[:, 0] > 0)):
         return
     for ck, c in zip(ckeys, calib):
