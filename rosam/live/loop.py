@@ -332,6 +332,7 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
             bank.start(decoder.anchors_at_start)
             for b in held:
                 bank.feed(b)
+            held.clear()  # fed: not kept for the rest of the run
         bank.feed(batch)
 
 
