@@ -11,6 +11,7 @@ a row lost.
 from __future__ import annotations
 
 import tempfile
+from typing import IO
 
 import numpy as np
 
@@ -25,7 +26,7 @@ class SpillRows:
         self._buf = np.zeros((self.chunk if spill else 1024, width))
         self._n = 0  # rows in the buffer
         self._spilled = 0  # rows in the file
-        self._file = None
+        self._file: IO[bytes] | None = None
         self._spill = spill
         self._last: np.ndarray | None = None  # the newest row, when the buffer is empty after a spill
 
@@ -42,9 +43,10 @@ class SpillRows:
         try:
             if self._file is None:
                 self._file = tempfile.TemporaryFile(prefix="rosam-rows-")
-            self._file.seek(self._spilled * self.width * 8)
-            self._file.write(self._buf[: self._n].tobytes())
-            self._file.flush()
+            f = self._file
+            f.seek(self._spilled * self.width * 8)
+            f.write(self._buf[: self._n].tobytes())
+            f.flush()
         except OSError:
             self._spill = False  # the rows stay in memory from now on; the file keeps what it has
             return False
@@ -75,6 +77,7 @@ class SpillRows:
         """Every row, (N, width): a view of the buffer when nothing was spilled, else a copy."""
         if not self._spilled:
             return self._buf[: self._n]
+        assert self._file is not None  # rows were spilled, so the file exists
         self._file.seek(0)
-        head = np.frombuffer(self._file.read(self._spilled * self.width * 8), dtype=float)
+        head = np.frombuffer(self._file.read(self._spilled * self.width * 8), dtype=np.float64)
         return np.concatenate([head.reshape(-1, self.width), self._buf[: self._n]])
