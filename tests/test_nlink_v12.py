@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from nlink_frames import v12_anchor_frame
 from rosam.core.events import RangeEvent
 from rosam.live.formats import make_parser
 
@@ -55,28 +56,6 @@ def test_v12_tag_frame0_is_read_right():
     assert ranges(p.feed(v12_frames()["Tag_Frame0_V12"], 1.0)) == [
         ("0", "0", 4.365), ("0", "1", 2.683), ("0", "2", 0.578), ("0", "3", 4.188)]
     assert p.bad_records == 0
-
-
-def _int24(v: int) -> bytes:
-    return (v & 0xFFFFFF).to_bytes(3, "little")
-
-
-def v12_anchor_frame(slots, tail=0xEE) -> bytes:
-    """An Anchor_Frame0 in the V1.2 layout: slots of (tag id, [(anchor id, mm)] x 4)."""
-    f = bytearray(896)
-    f[0:2] = b"\x55\x00"
-    for s in range(30):
-        f[2 + 27 * s] = 0xFF
-    for s, (tag, groups) in enumerate(slots):
-        o = 2 + 27 * s
-        f[o], f[o + 1] = tag, 0  # id, reserved
-        f[o + 2:o + 11] = _int24(1500) + _int24(-2500) + _int24(800)  # pos, mm
-        for g, (a, mm) in enumerate(groups):
-            f[o + 11 + 4 * g] = a
-            f[o + 12 + 4 * g:o + 15 + 4 * g] = _int24(mm)
-    struct.pack_into("<HI", f, 887, 4938, 77180)  # voltage mV, system time ms
-    f[893], f[894], f[895] = 1, 0x7E, tail  # anchor id, reserved (the vendor's frame: 0x7e), tail
-    return bytes(f)
 
 
 GOOD = [(5, [(0, 1234), (1, 20_000), (3, -120), (0xFF, 999_999)]),

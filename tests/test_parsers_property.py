@@ -22,6 +22,7 @@ import struct
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from nlink_frames import v12_anchor_frame
 from rosam.core.events import RangeEvent
 from rosam.live.config import LiveConfig
 from rosam.live.formats import FORMATS, make_parser
@@ -301,22 +302,6 @@ def nlink_anchor_frame0(draw):
     return "nlink", bytes(_anchor_frame0(slots)), exp
 
 
-def _anchor_frame0_v12(slots, reserved: int) -> bytearray:
-    """NLink V1.2: slots of (tag, [(anchor id, mm)] x 4), slot byte 1 reserved (0)."""
-    f = bytearray(896)
-    f[0:2] = b"\x55\x00"
-    for s in range(30):
-        f[2 + 27 * s] = 0xFF
-    for s, (tag, groups) in enumerate(slots):
-        o = 2 + 27 * s
-        f[o] = tag
-        for g, (a, mm) in enumerate(groups):
-            f[o + 11 + 4 * g] = a
-            f[o + 12 + 4 * g:o + 15 + 4 * g] = _int24(mm)
-    f[893], f[894], f[895] = 0, reserved, 0xEE
-    return f
-
-
 @st.composite
 def nlink_anchor_frame0_v12(draw):
     tags = draw(st.lists(st.integers(0, 254), min_size=1, max_size=5, unique=True))
@@ -330,7 +315,7 @@ def nlink_anchor_frame0_v12(draw):
     refused = any(mm > span("nlink") * 1000 or mm < -NEAR_RANGE_MARGIN_M * 1000 for mm in every)
     exp = [] if refused else [(str(a), max(mm, 0) / 1000) for _, g in slots for a, mm in g if a != 0xFF and mm != 0]
     reserved = draw(st.integers(0, 255).filter(lambda v: v not in (1, 3)))  # see malformed()
-    return "nlink", bytes(_anchor_frame0_v12(slots, reserved)), exp
+    return "nlink", v12_anchor_frame(slots, reserved=reserved), exp
 
 
 LAYOUTS = {
