@@ -14,7 +14,7 @@ from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from cli_helpers import metrics, one_line_error, run_quiet  # noqa: E402
+from cli_helpers import metrics, one_line_error, run, run_quiet  # noqa: E402
 from rosam.config import load_config  # noqa: E402
 from rosam.core.errors import SourceError  # noqa: E402
 from rosam.core.events import OdometryEvent, RangeEvent  # noqa: E402
@@ -265,3 +265,10 @@ def test_bag_out_sqlite3_and_mistakes(capsys, tmp_path):
     rc, _, err = run_quiet(capsys, "run", "sim:default?duration_s=5", "-e", "ekf", "--out", tmp_path / "o",
                            "--bag-out", tmp_path / "nowhere" / "run.mcap")
     one_line_error(rc, err, "cannot write --bag-out")
+
+
+def test_live_bag_out_with_a_wrong_name_fails_before_the_port_opens(capsys, tmp_path):
+    rc, _, err = run(capsys, "live", "--port", tmp_path / "no-such-port", "--bag-out", tmp_path / "run.bag",
+                     "--duration", "1")
+    one_line_error(rc, err, "must end in .mcap")
+    assert "no-such-port" not in err  # refused on its name, not on the missing port

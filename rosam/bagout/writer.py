@@ -31,12 +31,12 @@ import numpy as np
 
 from rosbags.interfaces import Connection
 
+from rosam.bagout import SUFFIXES, check_name
 from rosam.bagout.messages import Messages, typestore
 from rosam.core.errors import RosamError
 from rosam.core.events import OdometryEvent, RangeEvent
 from rosam.core.se2 import integrate
 
-SUFFIXES = (".mcap", ".db3")
 
 
 def child_frame(name: str, first: bool) -> str:
@@ -47,9 +47,7 @@ class BagOut:
     def __init__(self, target: str | Path):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        self.target = Path(target)
-        if self.target.suffix not in SUFFIXES:
-            raise RosamError(f"--bag-out {target}: the name must end in .mcap (MCAP) or .db3 (sqlite3)")
+        self.target = check_name(target)
         if self.target.is_dir():
             raise RosamError(f"--bag-out {target} is a folder; give a file name ending in .mcap or .db3")
         try:

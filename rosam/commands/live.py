@@ -101,9 +101,9 @@ def main(args) -> int:
     anchors = read_anchors(args.anchors, live.anchor_sigma) if args.anchors else []
     start_pose = parse_pose(args.start_pose)
     check_start(args.odom_port, start_pose, anchors, args.duration, args.baud, args.tum_dir, args.record)
-    if args.bag_out and not str(args.bag_out).endswith((".mcap", ".db3")):
-        from rosam.core.errors import RosamError
-        raise RosamError(f"--bag-out {args.bag_out}: the name must end in .mcap (MCAP) or .db3 (sqlite3)")
+    if args.bag_out:
+        from rosam.bagout import check_name
+        check_name(args.bag_out)
     ports = Ports(args.port, args.odom_port, args.baud or live.baud, live, args.init, stop)
     try:
         from rosam.config import load_config
