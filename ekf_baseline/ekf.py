@@ -159,7 +159,8 @@ class EKF:
         pose = self._track.pose_at(found.t)
         if pose is None:
             return
-        turn_s, shift_s = start_sigmas(found, pose, self.cfg.start)
+        m = start_sigmas(found, pose, self.cfg.start)
+        turn_s, shift_s = m.turn_sigmas, m.shift_sigmas
         self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s,
                                            "heading_found": found.sigma_heading < math.pi}
         if found.sigma_heading >= math.pi:
@@ -177,8 +178,8 @@ class EKF:
         self.stats.__dict__.update(stats.__dict__)  # the new parts hold the new object: keep its identity
         self.stats.extra["start_pose_contradicted"] = {
             "stated": [float(v) for v in stated], "taken": [float(found.xy[0]), float(found.xy[1]), float(found.heading)],
-            "turn_deg": math.degrees(_wrap(found.heading - float(pose[2]))), "turn_sigmas": turn_s,
-            "shift_m": float(np.hypot(*(np.asarray(found.xy) - pose[:2]))), "shift_sigmas": shift_s}
+            "turn_deg": math.degrees(m.turn), "turn_sigmas": turn_s,
+            "shift_m": float(np.hypot(*m.shift)), "shift_sigmas": shift_s}
         self._start(found)
         self._t = t_now
 

@@ -69,9 +69,19 @@ class StartHold:
         return Start(t0, fix0.xy, fix0.cov, found[0], found[1], fix0.n_anchors, self._held)
 
 
-def start_sigmas(found: Start, pose, cfg: StartConfig) -> tuple[float, float]:
+@dataclass
+class StartMisfit:
+    """A stated start, dead-reckoned to the hold's first fix, against the start the hold found."""
+
+    turn: float  # rad, the hold's heading minus the stated one
+    shift: np.ndarray  # (2,) m, the hold's position minus the stated one
+    turn_sigmas: float
+    shift_sigmas: float
+
+
+def start_sigmas(found: Start, pose, cfg: StartConfig) -> StartMisfit:
     """How far a stated start, dead-reckoned to the first fix (``pose``), is from the start the
-    hold found: (heading, position) in sigmas of the two together."""
+    hold found, and that in sigmas of the two together."""
     turn = (found.heading - float(pose[2]) + math.pi) % (2.0 * math.pi) - math.pi
     turn_s = abs(turn) / max(math.hypot(found.sigma_heading, cfg.sigma_theta), MIN_HEADING_SIGMA)
     d = np.asarray(found.xy, dtype=float) - np.asarray(pose[:2], dtype=float)
@@ -80,4 +90,4 @@ def start_sigmas(found: Start, pose, cfg: StartConfig) -> tuple[float, float]:
         shift_s = math.sqrt(max(float(d @ np.linalg.solve(C, d)), 0.0))
     except np.linalg.LinAlgError:
         shift_s = 0.0
-    return turn_s, shift_s
+    return StartMisfit(turn, d, turn_s, shift_s)
