@@ -119,13 +119,14 @@ def _solver_errors(name: str, m: dict) -> list[str]:
 
 def _start_contradicted(name: str, m: dict) -> list[str]:
     """A stated start pose the known anchors' ranges refuted: the estimator took the anchors'
-    start and kept the stated one only as a weak prior; the user's pose is probably wrong."""
+    start (the smoother keeps the stated one as a weak prior, the EKF restarts without it);
+    the user's pose is probably wrong."""
     c = (m.get("stats") or {}).get("start_pose_contradicted")
     if not c:
         return []
     return [f"{name}: the start pose contradicts the known anchors (heading {c['turn_deg']:+.0f} deg, "
             f"{c['turn_sigmas']:.0f} sigma; position {c['shift_m']:.2f} m, {c['shift_sigmas']:.0f} sigma): "
-            "it was taken as a weak prior and the anchors fix the frame"]
+            "the anchors' start was taken instead and they fix the frame"]
 
 
 def _refine_refused(name: str, m: dict) -> list[str]:

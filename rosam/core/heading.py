@@ -39,10 +39,7 @@ def heading_from_ranges(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: flo
     an error of the start fix (the pivot) does not turn into a heading error. The sigma is
     the heading's marginal from the polish's normal equations (range noise only)."""
     fit = start_misfit(start_xy, sensor_xy, anchor_xy, ranges, range_sigma)
-    if fit is None:
-        return None
-    var = fit.turn_var_per_unit * range_sigma ** 2
-    return fit.turn, min(math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi, math.pi)
+    return None if fit is None else (fit.turn, fit.turn_sigma_at(range_sigma))
 
 
 @dataclass
@@ -52,11 +49,19 @@ class StartMisfit:
     stated start pose is judged."""
 
     turn: float  # rad
-    turn_sigma: float  # rad
     shift: np.ndarray  # (2,) m
     shift_cov: np.ndarray  # (2, 2) m^2
     noise_sigma: float  # m: the range noise the covariance was scaled by
     turn_var_per_unit: float  # the turn's variance per unit range noise variance
+
+    def turn_sigma_at(self, range_sigma: float) -> float:
+        """The turn's sigma for ranges of noise ``range_sigma`` (rad, at most pi)."""
+        var = self.turn_var_per_unit * range_sigma ** 2
+        return min(math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi, math.pi)
+
+    @property
+    def turn_sigma(self) -> float:
+        return self.turn_sigma_at(self.noise_sigma)
 
     def sigmas(self, pose_cov_xy=None) -> tuple[float, float]:
         """(turn, shift) in sigmas; ``pose_cov_xy`` the stated start's own position covariance."""
@@ -119,10 +124,8 @@ def start_misfit(start_xy, sensor_xy, anchor_xy, ranges, range_sigma: float) -> 
     except np.linalg.LinAlgError:
         Hi = np.diag([np.inf, np.inf, np.inf])
     C = Hi * unit ** 2
-    var = float(C[0, 0])
-    sigma = math.sqrt(var) if var > 0 and math.isfinite(var) else math.pi
     shift_cov = C[1:, 1:] if np.all(np.isfinite(C[1:, 1:])) else np.eye(2) * 1e12
-    return StartMisfit(float(wrap_angle(x[0])), min(sigma, math.pi), np.asarray(x[1:], dtype=float).copy(),
+    return StartMisfit(float(wrap_angle(x[0])), np.asarray(x[1:], dtype=float).copy(),
                        0.5 * (shift_cov + shift_cov.T), unit, float(Hi[0, 0]))
 
 
