@@ -95,17 +95,18 @@ def main(argv=None) -> int:
         if r.get("error"):
             print(f"error: {r['source']} seed {r.get('seed')} {r['estimator']}: {r['error']}", file=sys.stderr)
         cases[(r["source"], str(r.get("seed") or ""))][r["estimator"]] = r
-    n_broken = 0
+    n_broken = not_judged = 0
     print(f"{'source':32s} {'seed':>4s} {'DR':>8s} {'ekf on':>8s} {'rosam on':>9s} {'final':>8s} {'refined':>8s}  breaks")
     for (src, seed), figs in cases.items():
         why = breaks(figs)
-        n_broken += bool(why) and not why[0].startswith("not judged")
+        skipped = bool(why) and why[0].startswith("not judged")
+        not_judged += skipped
+        n_broken += bool(why) and not skipped
         g = lambda e, m: _num(figs.get(e, {}).get(m))  # noqa: E731
         print(f"{src[:32]:32s} {seed:>4s} {g('deadreckoning', 'ate_online_m'):8.3f} {g('ekf', 'ate_online_m'):8.3f} "
               f"{g('rosam', 'ate_online_m'):9.3f} {g('rosam', 'ate_final_m'):8.3f} {g('rosam', 'ate_refined_m'):8.3f}  "
               + "; ".join(why))
-    judged = sum(not (breaks(f) or [""])[0].startswith("not judged") for f in cases.values())
-    print(f"{n_broken} of {judged} judged cases break a rule ({len(cases) - judged} not judged)")
+    print(f"{n_broken} of {len(cases) - not_judged} judged cases break a rule ({not_judged} not judged)")
     return 1 if n_broken else 0
 
 
