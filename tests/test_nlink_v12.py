@@ -30,7 +30,7 @@ def v12_frames() -> dict[str, bytes]:
 
 
 def ranges(events):
-    return [(e.tag, e.anchor, round(e.range, 6)) for e in events if isinstance(e, RangeEvent)]
+    return [(e.robot, e.anchor, round(e.range, 6)) for e in events if isinstance(e, RangeEvent)]
 
 
 def test_the_vendors_v12_vectors_are_whole_frames():

@@ -39,7 +39,7 @@ def frames() -> dict[str, bytes]:
 
 
 def by_anchor(events):
-    return {(e.tag, e.anchor): e.range for e in events if isinstance(e, RangeEvent)}
+    return {(e.robot, e.anchor): e.range for e in events if isinstance(e, RangeEvent)}
 
 
 # -- Nooploop LinkTrack: the vendor's own vectors and the distances its test expects
@@ -249,7 +249,7 @@ def test_decoder_follows_one_tag_and_counts_the_others():
              b"mc 03 00000bb8 00000fa0 00000000 00000000 0001 01 00000000 a1:0\r\n") * 2
     dec = StreamDecoder("trek1000", LiveConfig(), problems=Problems(), notice=notes.append)
     ev = dec.decode(1.0, "uwb", lines)
-    assert {e.tag for e in ev} == {"0"} and len(ev) == 4
+    assert {e.robot for e in ev} == {"0"} and len(ev) == 4
     assert dec.tags.others == {"1": 4} and dec.problems.counts["ranges from another tag"] == 4
     assert any("following tag 0" in n for n in notes)
     picked = StreamDecoder("trek1000", LiveConfig(tag="1"), problems=Problems())

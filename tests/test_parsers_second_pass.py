@@ -167,7 +167,7 @@ TREK8_REAL = (b"mc 00 000003e8 000007d0 ffffffff 00000fa0 00001388 ffffffff ffff
 def test_trek1000_rx_power_build_as_its_firmware_prints_it():
     p = make_parser("trek1000")
     ev = p.feed(TREK8_REAL * 2, 1.0)
-    assert [(e.tag, e.anchor, e.range) for e in ev[:5]] == [
+    assert [(e.robot, e.anchor, e.range) for e in ev[:5]] == [
         ("3", "0", 1.0), ("3", "1", 2.0), ("3", "3", 4.0), ("3", "4", 5.0), ("3", "7", 8.0)]
     assert {e.signal.rx_dbm for e in ev} == {-81.25} and len(ev) == 10
     assert not p.problems  # -1 is this build's "no range", not an error
@@ -317,7 +317,7 @@ AT_RANGE = (b"AT+RANGE=tid:1,mask:05,seq:63,range:(120,0,30,0,0,0,0,0),"
 def test_makerfabs_dw3000_multi_tag_reports():
     p = make_parser("makerfabs")
     ev = p.feed(b"AT+SETRPT=1\r\nOK\r\n" + AT_RANGE + b'{"id":3,"range":[0,53,423,0,0,0,0,0]}\r\n', 1.0)
-    assert [(e.tag, e.anchor, e.range) for e in ev] == [
+    assert [(e.robot, e.anchor, e.range) for e in ev] == [
         ("1", "0", 1.2), ("1", "2", 0.3), ("2", "1", 4.31), ("3", "1", 0.53), ("3", "2", 4.23)]
     assert ev[1].signal == Signal(rx_dbm=-77.93) and ev[3].signal is None
     assert not p.problems

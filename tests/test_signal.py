@@ -34,9 +34,9 @@ def test_malformed_signal_is_a_malformed_record():
 
 
 def test_the_stream_guard_keeps_the_signal_when_it_drops_a_bad_sigma():
-    e = RangeEvent(1.0, "A", 2.0, sigma=-1.0, tag="3", signal=Signal(rx_dbm=-80.0))
+    e = RangeEvent(1.0, "A", 2.0, sigma=-1.0, robot="3", signal=Signal(rx_dbm=-80.0))
     (out,) = list(checked_events([e], Problems()))
-    assert out.sigma is None and out.tag == "3" and out.signal == Signal(rx_dbm=-80.0)
+    assert out.sigma is None and out.robot == "3" and out.signal == Signal(rx_dbm=-80.0)
 
 
 def test_write_log_writes_signals():

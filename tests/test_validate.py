@@ -26,7 +26,7 @@ def test_usable_events_pass_and_plausibility_limits_are_the_streams_alone():
     far = RangeEvent(1.0, "a", 1.0e6)  # implausible for the default [input] limits ...
     assert event_problem(far)[0] == "implausible range"
     assert usable(far)  # ... which a user may have loosened: the estimator does not re-apply them
-    assert usable(RangeEvent(1.0, "a", 0.0, sigma=0.1, tag="t1"))
+    assert usable(RangeEvent(1.0, "a", 0.0, sigma=0.1, robot="t1"))
     assert usable(OdometryEvent(2, 0.1, 0, -0.01, cov=((1e-4, 0, 0), (0, 1e-4, 0), (0, 0, 1e-5))))
     assert event_problem(OdometryEvent(1.0, 1e3, 0.0, 0.0))[0] == "implausible odometry"
     assert usable(OdometryEvent(1.0, 1e3, 0.0, 0.0))

@@ -40,13 +40,14 @@ class Signal:
 
 @dataclass(frozen=True, slots=True)
 class RangeEvent:
-    """One range from the robot to an anchor.
+    """One range from a robot to an anchor.
 
     ``anchor`` is a string because real ids are often hex short addresses (``0CA8``).
     ``sigma`` is the measurement's own standard deviation in metres when the device or the
     log gives one; estimators fall back to their configured range noise otherwise.
-    ``tag`` is the id of the tag (the robot's radio) that measured it, when the device says:
-    one stream can carry several tags' ranges (TREK1000, LinkTrack anchor frames).
+    ``robot`` is the id of the robot, or of the tag (a robot's radio), that measured it; None
+    for a stream of one robot that names none. One stream can carry several robots' ranges
+    (a multi-robot PyFG file, TREK1000 and LinkTrack anchor frames with several tags).
     ``signal`` is the signal quality the device reported with it (``Signal``), else None.
     """
 
@@ -54,7 +55,23 @@ class RangeEvent:
     anchor: str
     range: float
     sigma: float | None = None
-    tag: str | None = None
+    robot: str | None = None
+    signal: Signal | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RobotRangeEvent:
+    """One range between two robots (or tags) at time ``t``: from ``robot`` to ``other``.
+
+    Multi-robot range-aided SLAM (CORA-style PyFG ``EDGE_RANGE A12 B40``) and tag-to-tag UWB
+    distances. An estimator of one robot never sees one: the runner's per-robot wrapper counts
+    and drops them (rosam.multirobot)."""
+
+    t: float
+    robot: str
+    other: str
+    range: float
+    sigma: float | None = None
     signal: Signal | None = None
 
 
@@ -75,13 +92,14 @@ class OdometryEvent:
     dy: float
     dtheta: float
     cov: tuple | None = None  # 3x3 as a tuple of three 3-tuples, or None
+    robot: str | None = None  # whose odometry: None for a stream of one robot that names none
 
     @classmethod
-    def unicycle(cls, t: float, distance: float, dheading: float) -> "OdometryEvent":
+    def unicycle(cls, t: float, distance: float, dheading: float, robot: str | None = None) -> "OdometryEvent":
         """Differential-drive odometry: ``distance`` of signed arc length with the heading at
         the middle of the interval (exact for a constant-curvature arc to second order)."""
         mid = 0.5 * dheading
-        return cls(t, distance * math.cos(mid), distance * math.sin(mid), dheading)
+        return cls(t, distance * math.cos(mid), distance * math.sin(mid), dheading, robot=robot)
 
     @property
     def distance(self) -> float:
@@ -100,17 +118,21 @@ class OdometryEvent:
         return np.asarray(self.cov, dtype=float).reshape(3, 3)
 
 
-Event = Union[RangeEvent, OdometryEvent]
+Event = Union[RangeEvent, OdometryEvent, RobotRangeEvent]
 
 
 def event_key(event: Event) -> str:
     """A canonical text form of an event, used to hash the stream an estimator consumed."""
     if isinstance(event, RangeEvent):
         key = f"R {event.t!r} {event.anchor} {event.range!r} {event.sigma!r}"
-        # Without a tag or a signal the key is what it always was, so stream hashes of old
+        # Without a robot or a signal the key is what it always was, so stream hashes of old
         # runs still match.
-        if event.tag is not None:
-            key = f"{key} tag={event.tag}"
+        if event.robot is not None:
+            key = f"{key} tag={event.robot}"
+        return key if event.signal is None else f"{key} signal={event.signal.as_dict()!r}"
+    if isinstance(event, RobotRangeEvent):
+        key = f"RR {event.t!r} {event.robot} {event.other} {event.range!r} {event.sigma!r}"
         return key if event.signal is None else f"{key} signal={event.signal.as_dict()!r}"
     key = f"O {event.t!r} {event.dx!r} {event.dy!r} {event.dtheta!r}"
-    return key if event.cov is None else f"{key} {event.cov!r}"
+    key = key if event.cov is None else f"{key} {event.cov!r}"
+    return key if event.robot is None else f"{key} robot={event.robot}"

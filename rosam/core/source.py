@@ -5,6 +5,7 @@ estimators are built from an ``EstimatorContext`` that carries no ground truth a
 """
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Iterator
@@ -36,6 +37,9 @@ class GroundTruth:
     trajectory: Trajectory
     anchors: dict[str, tuple[float, float]] = field(default_factory=dict)
     valid_from: float | None = None
+    # Several robots: each robot's own truth by its id (``trajectory`` is then empty or the
+    # first robot's); the metrics score each robot on its own and all together.
+    robots: dict[str, Trajectory] = field(default_factory=dict)
 
     def scored(self, times) -> np.ndarray:
         """Which of ``times`` the metrics score: inside the truth's span, from ``valid_from``."""
@@ -56,6 +60,10 @@ class SourceMeta:
     ground_truth: GroundTruth | None = None
     description: str = ""
     extra: dict = field(default_factory=dict)
+    # Several robots (events name them): their ids when the source knows them before the
+    # stream, and each one's start pose when given (``start_pose`` is the one robot's).
+    robots: list[str] = field(default_factory=list)
+    start_poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
 class Problems:
@@ -121,6 +129,8 @@ class EstimatorContext:
     start_pose: tuple[float, float, float] | None = None
     known_anchors: tuple[KnownAnchor, ...] = ()
     finite: bool = True
+    # Several robots: each one's start pose by id (``start_pose`` is then the first robot's).
+    start_poses: tuple[tuple[str, tuple[float, float, float]], ...] = ()
 
     @classmethod
     def from_meta(cls, meta: SourceMeta, use_known_anchors: bool = True) -> "EstimatorContext":
@@ -128,7 +138,15 @@ class EstimatorContext:
             start_pose=meta.start_pose,
             known_anchors=tuple(meta.known_anchors) if use_known_anchors else (),
             finite=meta.finite,
+            start_poses=tuple(meta.start_poses.items()),
         )
+
+    def for_robot(self, robot: str | None) -> "EstimatorContext":
+        """The context of one robot of several: its own start pose (none when not given)."""
+        poses = dict(self.start_poses)
+        if robot is None or not poses:
+            return self
+        return dataclasses.replace(self, start_pose=poses.get(robot), start_poses=())
 
 
 def as_float_array(rows) -> np.ndarray:

@@ -19,7 +19,7 @@ import dataclasses
 import math
 from typing import Iterable, Iterator
 
-from .events import Event, RangeEvent, event_key
+from .events import Event, RangeEvent, RobotRangeEvent, event_key
 from .source import Problems
 from .validate import DEFAULT_LIMITS, DuplicateFilter, EventLimits, event_problem, range_sigma_problem
 
@@ -97,7 +97,7 @@ class RangeSteps:
         self.pending: dict = {}  # (tag, anchor) -> (t, range, count) jumped ranges that agree
 
     def ok(self, ev: RangeEvent) -> bool:
-        key = (ev.tag, ev.anchor)
+        key = (ev.robot, ev.anchor)
         last = self.last.get(key)
         if last is None or self._near(last, ev):
             self.last[key] = (ev.t, ev.range)
@@ -137,7 +137,7 @@ def checked_events(events: Iterable[Event], problems: Problems,
             return None
         if isinstance(ev, RangeEvent) and not steps.ok(ev):
             return None
-        if isinstance(ev, RangeEvent) and range_sigma_problem(ev, limits):
+        if isinstance(ev, (RangeEvent, RobotRangeEvent)) and range_sigma_problem(ev, limits):
             problems.add("invalid range sigma", f"ignored range sigma {ev.sigma!r} at t={ev.t:.3f} (not a "
                          f"number >= input.min_range_sigma_m = {limits.min_range_sigma_m:g} m)")
             ev = dataclasses.replace(ev, sigma=None)  # its tag and signal kept

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .events import Event, OdometryEvent, RangeEvent, event_key
+from .events import Event, OdometryEvent, RangeEvent, RobotRangeEvent, event_key
 from .knob import knob
 
 
@@ -81,7 +81,7 @@ def number(value, what: str) -> float:
 def event_problem(ev, limits: EventLimits = DEFAULT_LIMITS) -> tuple[str, str] | None:
     """(kind, message) when ``ev`` is not a plausible event, else None. The kinds are the
     counters of ``Problems``; messages say what was dropped and why."""
-    if not isinstance(ev, (RangeEvent, OdometryEvent)):
+    if not isinstance(ev, (RangeEvent, OdometryEvent, RobotRangeEvent)):
         return "unknown event", f"dropped an event of type {type(ev).__name__}"
     if not _finite(ev.t):
         return "non-finite time", f"dropped an event with time {ev.t!r}"
@@ -89,7 +89,23 @@ def event_problem(ev, limits: EventLimits = DEFAULT_LIMITS) -> tuple[str, str] |
         return "implausible time", f"dropped an event at t={ev.t!r} (|t| > input.max_time_s = {limits.max_time_s:g})"
     if isinstance(ev, RangeEvent):
         return _range_problem(ev, limits)
+    if isinstance(ev, RobotRangeEvent):
+        return _robot_range_problem(ev, limits)
     return _odometry_problem(ev, limits)
+
+
+def _robot_range_problem(ev: RobotRangeEvent, limits: EventLimits) -> tuple[str, str] | None:
+    for rid in (ev.robot, ev.other):
+        if not isinstance(rid, str) or not rid.strip() or len(rid) > limits.max_anchor_id_chars:
+            return "invalid robot id", f"dropped a robot-to-robot range at t={ev.t:.3f} with robot id {_short(rid)}"
+    if ev.robot == ev.other:
+        return "invalid robot id", f"dropped a range from robot {_short(ev.robot)} to itself at t={ev.t:.3f}"
+    if not _finite(ev.range) or ev.range < 0.0:
+        return "invalid range", f"dropped range {ev.range!r} between robots {ev.robot} and {ev.other} at t={ev.t:.3f}"
+    if ev.range > limits.max_range_m:
+        return "implausible range", (f"dropped range {ev.range:g} m between robots {ev.robot} and {ev.other} at "
+                                     f"t={ev.t:.3f} (over input.max_range_m = {limits.max_range_m:g})")
+    return None
 
 
 def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | None:
@@ -176,7 +192,8 @@ def usable(ev) -> bool:
         if type(t) is float and type(dx) is float and type(dy) is float and type(dth) is float:
             isfinite = math.isfinite
             return isfinite(t) and isfinite(dx) and isfinite(dy) and isfinite(dth)
-    return event_problem(ev, NO_LIMITS) is None and not (type(ev) is RangeEvent and range_sigma_problem(ev))
+    return event_problem(ev, NO_LIMITS) is None and not (type(ev) in (RangeEvent, RobotRangeEvent)
+                                                          and range_sigma_problem(ev))
 
 
 class DuplicateFilter:

@@ -32,16 +32,16 @@ class TagFilter:
     def keep(self, events: list[Event]) -> list[Event]:
         out = []
         for e in events:
-            if isinstance(e, RangeEvent) and e.tag is not None:
+            if isinstance(e, RangeEvent) and e.robot is not None:
                 if self.chosen is None:
-                    self.chosen = e.tag
-                    self.notice(f"following tag {e.tag}, the first seen (--tag ID, or ?tag=ID on a capture, picks another)")
-                if e.tag != self.chosen:
-                    if not self.others[e.tag]:
-                        self.notice(f"ranges of tag {e.tag} are left out: following tag {self.chosen}")
-                    self.others[e.tag] += 1
+                    self.chosen = e.robot
+                    self.notice(f"following tag {e.robot}, the first seen (--tag ID, or ?tag=ID on a capture, picks another)")
+                if e.robot != self.chosen:
+                    if not self.others[e.robot]:
+                        self.notice(f"ranges of tag {e.robot} are left out: following tag {self.chosen}")
+                    self.others[e.robot] += 1
                     self.problems.add("ranges from another tag",
-                                      f"left out a range of tag {e.tag} (following tag {self.chosen})")
+                                      f"left out a range of tag {e.robot} (following tag {self.chosen})")
                     continue
             out.append(e)
         return out

@@ -275,7 +275,7 @@ class BagSource(Source):
         ids = self._range_ids.get(conn.topic)
         if ids is not None:
             anchor, robot = ids
-            return t, 1, RangeEvent(t, anchor if anchor is not None else _anchor_id(msg), float(msg.range), tag=robot)
+            return t, 1, RangeEvent(t, anchor if anchor is not None else _anchor_id(msg), float(msg.range), robot=robot)
         ev = odometry(msg, t)
         return None if ev is None else (t, 0, ev)
 

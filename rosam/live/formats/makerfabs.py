@@ -90,7 +90,7 @@ class MakerfabsParser(LineParser):
             if mask >> i & 1:
                 r = self.near_range(cm[i] / CM, str(i))
                 if r is not None:
-                    out.append(RangeEvent(t, str(i), r, tag=tag, signal=Signal.of(rx_dbm=rssi[i] or None)))
+                    out.append(RangeEvent(t, str(i), r, robot=tag, signal=Signal.of(rx_dbm=rssi[i] or None)))
         return out
 
     def _json(self, line: str, t: float):
@@ -108,7 +108,7 @@ class MakerfabsParser(LineParser):
         for i, v in enumerate(cm):
             r = self.near_range(v / CM, str(i)) if v != 0 else None  # 0: no range to that anchor
             if r is not None:
-                out.append(RangeEvent(t, str(i), r, tag=str(tag)))
+                out.append(RangeEvent(t, str(i), r, robot=str(tag)))
         return out
 
 

@@ -213,7 +213,7 @@ class NlinkParser(Parser):
             mm = _int24(frame, DIS_OFFSET + 3 * k)
             self._check_mm(mm)
             if mm > 0:
-                out.append(RangeEvent(t, str(k), mm / 1000.0, tag=tag))
+                out.append(RangeEvent(t, str(k), mm / 1000.0, robot=tag))
         return out
 
     def _anchor_frame0(self, frame: bytes, t: float):
@@ -231,7 +231,7 @@ class NlinkParser(Parser):
             dis = struct.unpack_from("<8H", frame, o + 11)
             for cm in dis:
                 self._check_mm(cm * 10)
-            out += [RangeEvent(t, str(k), cm / 100.0, tag=str(frame[o])) for k, cm in enumerate(dis) if cm > 0]
+            out += [RangeEvent(t, str(k), cm / 100.0, robot=str(frame[o])) for k, cm in enumerate(dis) if cm > 0]
         return out
 
     def _anchor_frame0_v12(self, frame: bytes, t: float, used: list[int]):
@@ -250,7 +250,7 @@ class NlinkParser(Parser):
                 self._check_mm(mm)
                 r = self.near_range(mm / 1000.0, str(a)) if mm < 0 else mm / 1000.0
                 if r is not None and mm != 0:  # 0: no range, as in today's frames
-                    out.append(RangeEvent(t, str(a), r, tag=str(frame[o])))
+                    out.append(RangeEvent(t, str(a), r, robot=str(frame[o])))
         if used:
             self.note("nlink: NLink V1.2 frame", "nlink: read an Anchor_Frame0 of NLink V1.2 (older firmware)")
         return out
@@ -272,7 +272,7 @@ class NlinkParser(Parser):
             # A tag lists the anchors it ranged to; an anchor (console mode) lists the tags.
             anchor, tag = (me, other) if role == ROLE_ANCHOR else (other, me)
             signal = Signal.of(rx_dbm=frame[at + 4] / -2.0, fp_dbm=frame[at + 3] / -2.0)
-            out.append(RangeEvent(t, str(anchor), mm / 1000.0, tag=str(tag), signal=signal))
+            out.append(RangeEvent(t, str(anchor), mm / 1000.0, robot=str(tag), signal=signal))
         return out
 
     def _node_frame4(self, frame: bytes, t: float):
@@ -288,7 +288,7 @@ class NlinkParser(Parser):
                 mm = _int24(frame, o + 4 * k + 1)
                 self._check_mm(mm)
                 if mm > 0:
-                    out.append(RangeEvent(t, str(frame[o + 4 * k]), mm / 1000.0, tag=str(tag)))
+                    out.append(RangeEvent(t, str(frame[o + 4 * k]), mm / 1000.0, robot=str(tag)))
             o += 4 * n
         return out
 

@@ -59,7 +59,7 @@ class Trek1000Parser(LineParser):
                 self.note("trek1000: range error value", f"trek1000: anchor {i} reported error {v - (1 << 32)}")
             elif mask >> i & 1:
                 power = rx[0] if len(rx) == 1 else rx[i] if rx else None
-                events.append(RangeEvent(t, str(i), v / 1000.0, tag=tag, signal=Signal.of(rx_dbm=power)))
+                events.append(RangeEvent(t, str(i), v / 1000.0, robot=tag, signal=Signal.of(rx_dbm=power)))
         return events
 
     @staticmethod
