@@ -33,10 +33,19 @@ def parse_estimator_names(text: str) -> list[str]:
     return names
 
 
-def make_estimator(name: str, config, context: EstimatorContext):
+def make_estimator(name: str, config, context: EstimatorContext, robots: list[str] | None = None):
+    """The estimator ``name`` for a stream of one robot or several: a class that estimates
+    several robots jointly (``many_robots = True``) is built once; any other is given one copy
+    per robot by ``rosam.multirobot.PerRobot`` (with one robot, that is the estimator itself).
+    ``robots``: the robot ids the source knows before the stream, if any."""
+    from rosam.multirobot import PerRobot
+
     module, cls_name, section, _ = ESTIMATORS[name]
     try:
         cls = getattr(importlib.import_module(module), cls_name)
     except ImportError as e:
         raise RosamError(f"estimator '{name}' is not available: {e}") from None
-    return cls(getattr(config, section), context)
+    cfg = getattr(config, section)
+    if getattr(cls, "many_robots", False):
+        return cls(cfg, context)
+    return PerRobot(name, lambda robot: cls(cfg, context.for_robot(robot)), robots)

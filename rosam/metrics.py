@@ -147,7 +147,11 @@ def estimator_metrics(run, result, evaluation=None) -> dict:
         "time_offset_s": None, "time_offset_ate_m": None, "pose_nees": None, "anchor_nees": None,
         "stats": stats,
     }
-    if gt is None or len(gt.trajectory) == 0:
+    if gt is None or (len(gt.trajectory) == 0 and not gt.robots):
+        return m
+    if len(gt.trajectory) == 0:  # several robots, each with its own truth only
+        if run.robots:
+            _add_robots(m, run, result, how, best_est)
         return m
     a_online, T_online = ate(online, gt, **how) if len(online) else (float("nan"), Rigid2D.identity())
     a_final, T = ate(final, gt, **how) if len(final) else (float("nan"), Rigid2D.identity())
@@ -165,7 +169,27 @@ def estimator_metrics(run, result, evaluation=None) -> dict:
     m.update(_trajectory_figures(best, gt, T, evaluation))
     if len(online):
         m["pose_nees"] = pose_nees(online, run.online_covariances(), gt, T_online)
+    if run.robots:
+        _add_robots(m, run, result, how, best_est)
     return m
+
+
+def _add_robots(m: dict, run, result, how: dict, best_est) -> None:
+    """Several robots: each robot's figures under ``robots``; the top-level ATEs become those
+    of all robots together under one alignment (the anchors scored under it too)."""
+    from rosam.metrics_robots import robots_metrics
+
+    m["robots"], joint = robots_metrics(run, result, how, ate)
+    gt = result.source.meta.ground_truth
+    if gt is None or not gt.robots:
+        return  # no per-robot truth: the first robot's figures stand
+    m.update(ate_online_m=joint["ate_online_m"], ate_final_m=joint["ate_final_m"],
+             ate_refined_m=joint["ate_refined_m"], ate_over="all robots, one alignment")
+    T = joint.get("T")
+    if T is not None and best_est is not None and best_est.anchors and gt.anchors:
+        errs = anchor_errors(best_est.anchors, gt, T)
+        m["anchor_error_m"] = errs
+        m["anchor_rmse_m"] = _num(math.sqrt(np.mean(np.square(list(errs.values()))))) if errs else None
 
 
 def _trajectory_figures(best: Trajectory, gt: GroundTruth, T: Rigid2D, evaluation) -> dict:

@@ -51,7 +51,8 @@ CompareResult = PipelineResult
 
 def build_estimators(names: list[str], config: Config, source: Source) -> dict:
     context = EstimatorContext.from_meta(source.meta, use_known_anchors=config.run.use_known_anchors)
-    return {name: make_estimator(name, config, context) for name in names}
+    robots = list(source.meta.robots)
+    return {name: make_estimator(name, config, context, robots) for name in names}
 
 
 def effective_config(config: Config, source: Source) -> Config:

@@ -209,8 +209,29 @@ def write_results(out: Path, result, metrics: dict, config_dict: dict) -> None:
         if run.refined is not None:
             write_tum(out / f"trajectory_{name}_refined.tum", run.refined)
         write_tum(out / f"trajectory_{name}_online.tum", run.online.trajectory())
+        for robot, rr in run.robots.items():  # several robots: each one's files too
+            stem = f"trajectory_{name}_robot_{robot_file_id(robot)}"
+            if rr.final is not None and len(rr.final):
+                write_tum(out / f"{stem}.tum", rr.final)
+            if rr.refined is not None:
+                write_tum(out / f"{stem}_refined.tum", rr.refined)
+            write_tum(out / f"{stem}_online.tum", rr.online.trajectory())
     write_json(out / "config.json", config_dict)
     write_json(out / "metrics.json", metrics)
+
+
+def robot_file_id(robot) -> str:
+    """A robot id as it can stand in a file name: letters, digits, ``-`` and ``_`` kept, any
+    other character (a ``/`` of a ROS namespace) as ``_`` with a short hash so that two ids
+    never share a file; the unnamed robot of a stream is ``default``."""
+    if robot is None:
+        return "default"
+    text = str(robot)
+    safe = re.sub(r"[^A-Za-z0-9_-]", "_", text)[:40]
+    if safe == text:
+        return safe
+    import hashlib
+    return f"{safe}_{hashlib.sha256(text.encode()).hexdigest()[:6]}"
 
 
 def sanitize_metrics(metrics: dict) -> dict:
@@ -246,6 +267,9 @@ def metrics_table(metrics: dict) -> list[list[str]]:
         stall = " STALL" if m.get("stalls") else ""
         rows.append([name] + [_fmt(m.get(k), f) for _, k, f in TABLE_COLUMNS]
                     + [_fmt(lat["p99"], ".2f"), _fmt(lat["max"], ".1f") + stall])
+        for robot, rm in (m.get("robots") or {}).items():  # several robots: a row each, below
+            rows.append([f"  robot {robot or 'default'}"] + [_fmt(rm.get(k), f) for _, k, f in TABLE_COLUMNS]
+                        + ["", ""])
     return rows
 
 
@@ -260,4 +284,7 @@ def summary_text(metrics: dict) -> str:
     head = f"source {metrics['source']}: {metrics['duration_s']:.1f} s of data, {metrics['events']} events"
     if metrics.get("interrupted"):
         head += " (interrupted: the part read before Ctrl-C)"
-    return head + "\n" + format_table(metrics_table(metrics)) + "\n(metres; ATE after rigid 2-D alignment)"
+    tail = "\n(metres; ATE after rigid 2-D alignment"
+    if any(m.get("robots") for m in metrics["estimators"].values()):
+        tail += "; an estimator's row: all robots under one alignment, a robot's row: that robot aligned alone"
+    return head + "\n" + format_table(metrics_table(metrics)) + tail + ")"

@@ -22,14 +22,34 @@ from rosam.core.trajectory import Trajectory, TrajectoryRecorder
 
 
 @dataclass
+class RobotRun:
+    """One robot's part of a run of several robots (``EstimatorRun.robots``)."""
+
+    online: TrajectoryRecorder = field(default_factory=TrajectoryRecorder)
+    _online_cov: array = field(default_factory=lambda: array("d"))
+    final: Trajectory | None = None
+    refined: Trajectory | None = None
+    stats: dict = field(default_factory=dict)
+
+    def online_covariances(self) -> np.ndarray:
+        return np.frombuffer(self._online_cov, dtype=float).reshape(-1, 3, 3).copy()
+
+
+@dataclass
 class EstimatorRun:
-    """Everything the runner recorded about one estimator."""
+    """Everything the runner recorded about one estimator.
+
+    With several robots in the stream, ``online``, ``final`` and ``refined`` are the first
+    robot's (``lead``) and ``robots`` holds every robot's, the first included; with one robot
+    ``robots`` stays empty and nothing else differs from a run of one robot."""
 
     name: str
     estimator: Estimator
     online: TrajectoryRecorder = field(default_factory=TrajectoryRecorder)
     # 3x3 pose covariance per online pose, flattened (NaN where the estimator gave none).
     _online_cov: array = field(default_factory=lambda: array("d"))
+    lead: str | None = None
+    robots: dict[str | None, RobotRun] = field(default_factory=dict)
     latencies_s: array = field(default_factory=lambda: array("d"))
     wall_s: float = 0.0
     final: Trajectory | None = None
@@ -89,6 +109,7 @@ def _progress(total_hint, enabled: bool):
 
 
 _NO_COV = [float("nan")] * 9
+_UNSET = object()  # no event yet, so no first robot (None is a robot: the unnamed one)
 
 
 def _call(run: EstimatorRun, where: str, fn, *args):
@@ -100,16 +121,21 @@ def _call(run: EstimatorRun, where: str, fn, *args):
         return None
 
 
-def _record_online(run: EstimatorRun, t: float) -> None:
-    est = _call(run, "estimate", run.estimator.estimate)
+def _record_online(run: EstimatorRun, t: float, robot: str | None = None) -> None:
+    """The online pose after an event of ``robot``: into ``run.online`` for the first robot
+    the stream named (the only one, mostly), into ``run.robots`` for any other."""
+    many = robot != run.lead and hasattr(run.estimator, "estimate_of")
+    est = _call(run, "estimate", run.estimator.estimate_of, robot) if many else \
+        _call(run, "estimate", run.estimator.estimate)
     if est is None:
         return
     p = np.asarray(est.pose, dtype=float)
     if not np.all(np.isfinite(p)):
         return  # an estimator never emits NaN; if one tried, the pose is not recorded
-    run.online.append(t, p)
+    into = run.robots.setdefault(robot, RobotRun()) if many else run
+    into.online.append(t, p)
     cov = _NO_COV if est.cov is None else np.asarray(est.cov, dtype=float).reshape(-1)[:9]
-    run._online_cov.extend(cov)
+    into._online_cov.extend(cov)
 
 
 def run_estimators(
@@ -135,7 +161,8 @@ def run_estimators(
     ranges: list[RangeEvent] = []
     first_t = last_t = None
     n = 0
-    seen_odometry = False
+    seen_odometry: set = set()  # the robots whose odometry has come
+    lead = _UNSET
     gt = source.meta.ground_truth
     bar = _progress(float(gt.trajectory.t[-1] - gt.trajectory.t[0]) if gt and len(gt.trajectory) else None,
                     progress and source.meta.finite)
@@ -147,7 +174,13 @@ def run_estimators(
             first_t = ev.t if first_t is None else first_t
             last_t = ev.t
             is_odom = isinstance(ev, OdometryEvent)
-            seen_odometry = seen_odometry or is_odom
+            robot = ev.robot
+            if lead is _UNSET:
+                lead = robot
+                for run in runs.values():
+                    run.lead = robot
+            if is_odom:
+                seen_odometry.add(robot)
             if keep_ranges and isinstance(ev, RangeEvent):
                 ranges.append(ev)
             key = key.encode()  # events are frozen: every estimator is handed this one
@@ -157,10 +190,10 @@ def run_estimators(
                 _call(run, "process", run.estimator.process, ev)
                 dt = time.perf_counter() - t0
                 run.latencies_s.append(dt)
-                # Online poses are recorded after each odometry event; a stream without
-                # odometry is recorded after each range instead.
-                if is_odom or not seen_odometry:
-                    _record_online(run, ev.t)
+                # Online poses are recorded after each odometry event; a robot without
+                # odometry is recorded after each of its ranges instead.
+                if is_odom or robot not in seen_odometry:
+                    _record_online(run, ev.t, robot)
                 run.wall_s += time.perf_counter() - t0
             if on_event is not None:
                 on_event(ev, runs)
@@ -187,14 +220,29 @@ def _finish(run: EstimatorRun, refine: bool) -> bool:
     run.wall_s += time.perf_counter() - t0
     run.final = _call(run, "final_trajectory", est.final_trajectory)
     run.final_estimate = _call(run, "estimate", est.estimate)
-    if not (refine and hasattr(est, "refine")):
-        return False
-    t0 = time.perf_counter()
-    try:
-        run.refined = _call(run, "refine", est.refine)
-    except KeyboardInterrupt:
-        run.refined = None
-        return True
-    run.refine_s = time.perf_counter() - t0
-    run.refined_estimate = _call(run, "estimate", est.estimate) if run.refined is not None else None
-    return False
+    cut = False
+    if refine and hasattr(est, "refine"):
+        t0 = time.perf_counter()
+        try:
+            run.refined = _call(run, "refine", est.refine)
+        except KeyboardInterrupt:
+            run.refined = None
+            cut = True
+        else:
+            run.refine_s = time.perf_counter() - t0
+            run.refined_estimate = _call(run, "estimate", est.estimate) if run.refined is not None else None
+    if run.robots:
+        _finish_robots(run)
+    return cut
+
+
+def _finish_robots(run: EstimatorRun) -> None:
+    """Each robot's final and refined trajectories and stats, the first robot's included."""
+    est = run.estimator
+    run.robots = {run.lead: RobotRun(run.online, run._online_cov), **run.robots}
+    for r in est.robots():
+        rr = run.robots.setdefault(r, RobotRun())
+        rr.final = _call(run, "final_trajectory", est.final_trajectory_of, r)
+        rr.refined = _call(run, "refine", est.refined_of, r) if run.refined is not None else None
+        stats = _call(run, "stats", est.stats_of, r)
+        rr.stats = stats.as_dict() if stats is not None else {}

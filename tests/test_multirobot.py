@@ -1,0 +1,104 @@
+"""Several robots in one stream (issue 23): events name their robot, estimators without a joint
+form run one copy per robot (rosam.multirobot.PerRobot), and the runner, metrics and results
+folder keep every robot apart: each robot scored alone, all of them under one alignment."""
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import json
+
+import numpy as np
+import pytest
+
+from rosam.config import Config
+from rosam.core.events import OdometryEvent, RangeEvent, RobotRangeEvent
+from rosam.core.source import GroundTruth, Source, SourceMeta
+from rosam.multirobot import PerRobot
+from rosam.pipeline import run_pipeline
+from rosam.results import robot_file_id, summary_text
+from rosam.sources import open_source
+
+
+def _named(events, robot):
+    for ev in events:
+        yield dataclasses.replace(ev, robot=robot)
+
+
+def two_robots(spec_a="sim:default?seed=1&duration_s=40", spec_b="sim:default?seed=2&duration_s=40",
+               robot_ranges=0):
+    """Two sims as robots A and B of one stream (time-merged), each with its own truth; the
+    anchors of A are the stream's truth (B's share ids with other positions, which a per-robot
+    estimate never mixes). ``robot_ranges``: that many robot-to-robot ranges to drop."""
+    cfg = Config()
+    a, b = open_source(spec_a, cfg), open_source(spec_b, cfg)
+    events = list(heapq.merge(_named(a, "A"), _named(b, "B"), key=lambda e: e.t))
+    t = [e.t for e in events]
+    for i in range(robot_ranges):
+        events.append(RobotRangeEvent(t[0] + (t[-1] - t[0]) * (i + 0.5) / robot_ranges, "A", "B", 5.0))
+    events.sort(key=lambda e: e.t)
+    gt = GroundTruth(a.meta.ground_truth.trajectory.__class__.empty(), dict(a.meta.ground_truth.anchors),
+                     robots={"A": a.meta.ground_truth.trajectory, "B": b.meta.ground_truth.trajectory})
+    meta = SourceMeta("two", start_pose=a.meta.start_pose, ground_truth=gt, robots=["A", "B"],
+                      start_poses={"A": a.meta.start_pose, "B": b.meta.start_pose})
+    return Source(meta, events), a, b
+
+
+def test_one_robot_wrapped_is_the_estimator_itself():
+    src = open_source("sim:default?seed=3&duration_s=30", Config())
+    wrapped = run_pipeline(src, ["ekf", "deadreckoning"], Config(), refine=False, progress=False)
+    for name in ("ekf", "deadreckoning"):
+        run = wrapped.result.runs[name]
+        assert isinstance(run.estimator, PerRobot) and run.estimator.robots() == [None]
+        assert run.robots == {} and "robots" not in wrapped.metrics["estimators"][name]
+    from ekf_baseline.ekf import EKF
+    from rosam.core.source import EstimatorContext
+    from rosam.runner import run_estimators
+    bare = run_estimators(src, {"ekf": EKF(Config().ekf, EstimatorContext.from_meta(src.meta))})
+    np.testing.assert_array_equal(bare.runs["ekf"].final.poses, wrapped.result.runs["ekf"].final.poses)
+    np.testing.assert_array_equal(bare.runs["ekf"].online.trajectory().poses,
+                                  wrapped.result.runs["ekf"].online.trajectory().poses)
+
+
+def test_each_robot_scores_what_it_scores_alone(tmp_path):
+    src, a, b = two_robots(robot_ranges=7)
+    res = run_pipeline(src, ["ekf", "deadreckoning"], Config(), out=tmp_path / "out", refine=False, progress=False)
+    m = res.metrics["estimators"]
+    alone = {r: run_pipeline(s, ["ekf", "deadreckoning"], Config(), refine=False, progress=False).metrics["estimators"]
+             for r, s in (("A", a), ("B", b))}
+    for name in ("ekf", "deadreckoning"):
+        assert set(m[name]["robots"]) == {"A", "B"}
+        for r in ("A", "B"):
+            for key in ("ate_online_m", "ate_final_m", "ranges_used", "ranges_rejected"):
+                assert m[name]["robots"][r][key] == pytest.approx(alone[r][name][key], rel=1e-12), (name, r, key)
+            assert m[name]["robots"][r]["inter_robot_ranges_used"] == 0
+        assert m[name]["stats"]["robot_ranges_dropped"] == 7
+        assert m[name]["ate_over"] == "all robots, one alignment"
+        # one alignment for both: at least each robot's own RMS (an own alignment fits better)
+        own = np.sqrt(np.mean([m[name]["robots"][r]["ate_final_m"] ** 2 for r in "AB"]))
+        assert m[name]["ate_final_m"] >= own * 0.999
+    assert m["ekf"]["ranges_used"] == alone["A"]["ekf"]["ranges_used"] + alone["B"]["ekf"]["ranges_used"]
+    out = tmp_path / "out"
+    for r in "AB":
+        for suffix in ("", "_online"):
+            assert (out / f"trajectory_ekf_robot_{r}{suffix}.tum").stat().st_size > 0
+    assert json.loads((out / "metrics.json").read_text())["estimators"]["ekf"]["robots"]["B"]["ate_final_m"] > 0
+    text = summary_text(res.metrics)
+    assert "robot A" in text and "robot B" in text and "one alignment" in text
+
+
+def test_robot_file_ids_are_safe_and_distinct():
+    assert robot_file_id("A") == "A" and robot_file_id(None) == "default"
+    assert robot_file_id("/r1/uwb") != robot_file_id("_r1_uwb") and "/" not in robot_file_id("/r1/uwb")
+
+
+def test_a_robot_that_appears_late_gets_its_own_estimate():
+    """Robot B's first event comes after 30 s of A's: it is built then, from its own start."""
+    src, _, _ = two_robots()
+    late = [e if e.robot == "A" else dataclasses.replace(e, t=e.t + 30.0) for e in src]
+    late.sort(key=lambda e: e.t)
+    meta = dataclasses.replace(src.meta, robots=[])  # not announced: found in the stream
+    meta.ground_truth = None
+    res = run_pipeline(Source(meta, late), ["deadreckoning"], Config(), refine=False, progress=False)
+    run = res.result.runs["deadreckoning"]
+    assert run.estimator.robots() == ["A", "B"]
+    assert len(run.robots["B"].online) > 0 and run.robots["B"].online.trajectory().t[0] >= 30.0
