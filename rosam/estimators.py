@@ -46,6 +46,19 @@ def make_estimator(name: str, config, context: EstimatorContext, robots: list[st
     except ImportError as e:
         raise RosamError(f"estimator '{name}' is not available: {e}") from None
     cfg = getattr(config, section)
-    if getattr(cls, "many_robots", False):
-        return cls(cfg, context)
+    joint = _joint_class(cls, context, robots)
+    if joint is not None:
+        return joint(cfg, context, robots)
     return PerRobot(name, lambda robot: cls(cfg, context.for_robot(robot)), robots)
+
+
+def _joint_class(cls, context: EstimatorContext, robots: list[str] | None):
+    """The estimator's joint form for these robots, or None: several robots named before the
+    stream, and a frame they can share (every start stated, or 3+ known anchors); else each
+    robot is estimated alone. ``cls.joint``: "module:Class" of the joint form."""
+    spec = getattr(cls, "joint", None)
+    if spec is None or not robots or len(robots) < 2:
+        return None
+    module, _, name = spec.partition(":")
+    mod = importlib.import_module(module)
+    return getattr(mod, name) if mod.can_share_frame(context, robots) else None

@@ -124,9 +124,9 @@ def _call(run: EstimatorRun, where: str, fn, *args):
 def _record_online(run: EstimatorRun, t: float, robot: str | None = None) -> None:
     """The online pose after an event of ``robot``: into ``run.online`` for the first robot
     the stream named (the only one, mostly), into ``run.robots`` for any other."""
-    many = robot != run.lead and hasattr(run.estimator, "estimate_of")
-    est = _call(run, "estimate", run.estimator.estimate_of, robot) if many else \
-        _call(run, "estimate", run.estimator.estimate)
+    of = getattr(run.estimator, "estimate_of", None)
+    est = _call(run, "estimate", of, robot) if of is not None else _call(run, "estimate", run.estimator.estimate)
+    many = robot != run.lead
     if est is None:
         return
     p = np.asarray(est.pose, dtype=float)

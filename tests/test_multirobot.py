@@ -102,3 +102,65 @@ def test_a_robot_that_appears_late_gets_its_own_estimate():
     run = res.result.runs["deadreckoning"]
     assert run.estimator.robots() == ["A", "B"]
     assert len(run.robots["B"].online) > 0 and run.robots["B"].online.trajectory().t[0] >= 30.0
+
+
+def shared_field(duration_s=40, n_robot_ranges=150, robot_sigma=0.05, seed=0):
+    """Two robots in one field (the square layout: the same four anchors whatever the seed),
+    each with its stated start, and ranges between them from their truth."""
+    from rosam.core.trajectory import Trajectory
+
+    cfg = Config()
+    srcs = {r: open_source(f"sim:default?seed={i + 1}&duration_s={duration_s}", cfg) for i, r in enumerate("AB")}
+    assert srcs["A"].meta.ground_truth.anchors == srcs["B"].meta.ground_truth.anchors
+    events = list(heapq.merge(*(_named(s, r) for r, s in srcs.items()), key=lambda e: e.t))
+    ga, gb = (srcs[r].meta.ground_truth.trajectory for r in "AB")
+    rng = np.random.default_rng(seed)
+    for t in np.linspace(max(ga.t[0], gb.t[0]) + 1, min(ga.t[-1], gb.t[-1]) - 1, n_robot_ranges):
+        d = float(np.linalg.norm(ga.positions_at([t])[0] - gb.positions_at([t])[0]))
+        events.append(RobotRangeEvent(float(t), "A", "B", abs(d + rng.normal(0, robot_sigma))))
+    events.sort(key=lambda e: e.t)
+    gt = GroundTruth(Trajectory.empty(), dict(srcs["A"].meta.ground_truth.anchors), robots={"A": ga, "B": gb})
+    meta = SourceMeta("shared", start_pose=srcs["A"].meta.start_pose, ground_truth=gt, robots=["A", "B"],
+                      start_poses={r: s.meta.start_pose for r, s in srcs.items()})
+    return Source(meta, events), srcs
+
+
+def test_the_smoother_estimates_robots_jointly_and_each_no_worse_than_alone():
+    from rosam.smoother.joint import JointSmoother
+
+    src, alone_src = shared_field()
+    res = run_pipeline(src, ["rosam"], Config(), refine=True, progress=False)
+    run = res.result.runs["rosam"]
+    assert isinstance(run.estimator, JointSmoother)
+    m = res.metrics["estimators"]["rosam"]
+    assert m["stats"]["inter_robot_ranges_used"] >= 100
+    assert not m["stats"].get("internal_errors")
+    assert m["ranges_used"] == sum(m["robots"][r]["ranges_used"] for r in "AB")
+    per = []
+    for r, s in alone_src.items():
+        alone = run_pipeline(s, ["rosam"], Config(), refine=True, progress=False).metrics["estimators"]["rosam"]
+        mine = m["robots"][r]
+        assert mine["inter_robot_ranges_used"] >= 100
+        assert mine["ate_final_m"] <= alone["ate_final_m"] + 1e-3, (r, mine, alone)
+        assert mine["ate_online_m"] <= alone["ate_online_m"] * 1.05 + 1e-3, (r, mine, alone)
+        per.append(mine["ate_final_m"])
+    assert m["ate_final_m"] <= 1.2 * np.mean(per)
+    assert len(run.robots["B"].final) > 0 and len(run.robots["B"].refined) > 0
+
+
+def test_robot_ranges_before_a_robot_is_in_the_window_are_counted_not_fatal():
+    from rosam.smoother.joint import JointSmoother
+    from rosam.core.source import EstimatorContext
+
+    src, _ = shared_field(duration_s=15, n_robot_ranges=30)
+    events = list(src) + [RobotRangeEvent(5.0, "A", "ghost", 3.0)]
+    events.sort(key=lambda e: e.t)
+    j = JointSmoother(Config().rosam, EstimatorContext.from_meta(src.meta), ["A", "B"])
+    for ev in events:
+        j.process(ev)
+    j.finish()
+    assert j.stats.extra["inter_robot_ranges_waiting"] >= 1 and not j.stats.extra.get("internal_errors")
+    assert j.robots() == ["A", "B"] or j.robots() == ["B", "A"]
+    for r in "AB":
+        est = j.estimate_of(r)
+        assert est is not None and np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))

@@ -127,6 +127,30 @@ def constant_velocity_factor(k0, k1, k2, dt1: float, dt2: float, sigma_v: float,
     return gtsam.CustomFactor(noise, [k0, k1, k2], error)
 
 
+def robot_range_factor(key_a, offset_a, key_b, offset_b, z, noise) -> gtsam.CustomFactor:
+    """A range between two robots' sensors, each at an offset in its keyframe's frame:
+    z = |p_a (+) o_a - p_b (+) o_b| (no calibration: the anchors' scale and offset are
+    properties of the anchor end, which a robot-to-robot range does not have)."""
+    ax_, ay_, bx_, by_ = float(offset_a[0]), float(offset_a[1]), float(offset_b[0]), float(offset_b[1])
+    z = float(z)
+    cos, sin, hypot, arr = math.cos, math.sin, math.hypot, np.array
+
+    def error(this, values, H):
+        pa, pb = values.atPose2(key_a), values.atPose2(key_b)
+        ca, sa, cb, sb = cos(pa.theta()), sin(pa.theta()), cos(pb.theta()), sin(pb.theta())
+        ex = pa.x() + ca * ax_ - sa * ay_ - (pb.x() + cb * bx_ - sb * by_)
+        ey = pa.y() + sa * ax_ + ca * ay_ - (pb.y() + sb * bx_ + cb * by_)
+        r = hypot(ex, ey)
+        if H is not None:
+            ux, uy = (ex / r, ey / r) if r > 1e-9 else (1.0, 0.0)
+            for h, (c, s_, dx, dy, sign) in enumerate(((ca, sa, ax_, ay_, 1.0), (cb, sb, bx_, by_, -1.0))):
+                gx, gy = ux * c + uy * s_, -ux * s_ + uy * c  # as in calibrated_range_factor
+                H[h] = arr([[sign * gx, sign * gy, sign * (gy * dx - gx * dy)]])
+        return arr([r - z])
+
+    return gtsam.CustomFactor(noise, [key_a, key_b], error)
+
+
 def pose_prior(key, pose, cov) -> gtsam.PriorFactorPose2:
     return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose)), gaussian(cov))
 

@@ -68,6 +68,28 @@ class RangeRecord:
     placed: float | None = None  # a stated sigma times the data's factor on it, when placed
 
 
+@dataclass(slots=True)
+class RobotRangeRecord:
+    """A range between two robots: each end on its robot's keyframe at an offset."""
+
+    ka: int
+    offset_a: np.ndarray
+    kb: int
+    offset_b: np.ndarray
+    z: float
+    sigma: float
+    t: float
+    noise: object  # its (robust) noise model, made once
+
+    @property
+    def first(self) -> int:
+        return min(self.ka, self.kb)
+
+
+def robot_range(rec: RobotRangeRecord):
+    return F.robot_range_factor(X(rec.ka), rec.offset_a, X(rec.kb), rec.offset_b, rec.z, rec.noise)
+
+
 class NoiseCache:
     """Robust range noise models, shared between factors of (nearly) equal sigma."""
 
@@ -98,17 +120,20 @@ class Log:
         self.betweens: list[BetweenRecord] = []
         self.ranges: list[RangeRecord] = []
         self.refine_only: list[RangeRecord] = []
+        self.robot_ranges: list[RobotRangeRecord] = []  # several robots: ranges between them
 
     def all_ranges(self) -> list[RangeRecord]:
         return self.ranges + self.refine_only
 
     def drop(self) -> None:
-        self.betweens, self.ranges, self.refine_only = [], [], []
+        self.betweens, self.ranges, self.refine_only, self.robot_ranges = [], [], [], []
 
 
 def between(rec: BetweenRecord, lo: int = 0):
     """The record's motion factor; a constant-velocity record whose oldest keyframe is below
     ``lo`` (outside a rebuilt window) falls back to its random-walk between factor."""
+    if rec.i == rec.j:  # a robot's first keyframe (robots.py): the prior on its start
+        return F.pose_prior(X(rec.j), rec.rel, rec.cov)
     if rec.cv is not None and rec.cv[0] >= lo:
         h, dt1, dt2, sv, sth = rec.cv
         return F.constant_velocity_factor(X(h), X(rec.i), X(rec.j), dt1, dt2, sv, sth)
@@ -252,14 +277,16 @@ class RangeFactors:
 
 
 def motion_graph(track, log: Log, anchors) -> gtsam.NonlinearFactorGraph:
-    """The gauge prior, every odometry factor and the known anchors' priors: the part of the
-    whole-log graph without a range in it."""
+    """The gauge prior, every odometry factor, the known anchors' priors and the ranges
+    between robots: the part of the whole-log graph without a range to an anchor in it."""
     g = gtsam.NonlinearFactorGraph()
     g.add(F.pose_prior(X(0), track.start, track.start_cov))
     for rec in log.betweens:
         g.add(between(rec))
     for a, (xy, cov) in anchors.prior.items():
         g.add(F.anchor_prior(L(anchors.index[a]), xy, cov))
+    for rec in log.robot_ranges:  # between poses, as odometry is: no anchor, no calibration
+        g.add(robot_range(rec))
     return g
 
 

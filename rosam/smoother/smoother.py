@@ -31,7 +31,7 @@ from rosam.core.validate import usable
 
 from .anchors import Anchors
 from .config import SmootherConfig
-from .graph import C, BetweenRecord, Log, RangeFactors
+from .graph import C, BetweenRecord, Log, RangeFactors, robot_range
 from .range_noise import RangeNoise
 from .refine import refine_log
 from .startup import CalibrationHold, StartHold, Startup
@@ -48,12 +48,9 @@ class Smoother:
         self.stats = EstimatorStats()
         self.stats.extra.update(keyframes=0, updates=0, anchors_initialised=0, internal_errors=0)
         known = {a.id: a for a in context.known_anchors}
-        s = cfg.startup
         start = np.array(context.start_pose if context.start_pose else (0.0, 0.0, 0.0), dtype=float)
         noise = RangeNoise(cfg.range, self.stats)  # taken from the data: the track reads it
-        self.track = Track(cfg.window, cfg.odometry, noise, start,
-                           np.diag([s.first_pose_sigma_xy ** 2] * 2 + [s.first_pose_sigma_theta ** 2]),
-                           spill=not context.finite)  # live: the final trajectory's rows on disk
+        self.track = self._new_track(noise, start, self.first_pose_cov(), spill=not context.finite)
         self.anchors = Anchors(cfg, known, self.stats, noise)
         # Records for refine() only when it can run: a finite source and keep_history. A live
         # (infinite) source keeps only what the window needs, so memory stays flat.
@@ -68,6 +65,16 @@ class Smoother:
         self._t_last: float | None = None
         self._update_due = False
         self.track.on_first_keyframe = lambda t: self.anchors.enter_known(self._now())
+
+    joint = "rosam.smoother.joint:JointSmoother"  # several robots in one window (make_estimator)
+
+    def first_pose_cov(self) -> np.ndarray:
+        s = self.cfg.startup
+        return np.diag([s.first_pose_sigma_xy ** 2] * 2 + [s.first_pose_sigma_theta ** 2])
+
+    def _new_track(self, noise, start, start_cov, spill: bool):
+        """The robot's track (``spill``, live: the final trajectory's rows on disk)."""
+        return Track(self.cfg.window, self.cfg.odometry, noise, start, start_cov, spill=spill)
 
     # ------------------------------------------------------------------ protocol
     def process(self, event: Event) -> None:
@@ -150,7 +157,8 @@ class Smoother:
         if not self.startup.ready(force):
             return
         self.startup.batch()
-        self.window.start(self.log.betweens, self.log.ranges, self.anchors.prior)
+        self.window.start(self.log.betweens, self.log.ranges, self.anchors.prior,
+                          [(rec, robot_range) for rec in self.log.robot_ranges])
         if not self.log.keep:
             self.log.drop()
         cal = self.anchors.calib.get(C(0))
@@ -200,8 +208,7 @@ class Smoother:
         try:
             if self.start_hold is not None:
                 self._begin(*self.start_hold.without_fix())
-            for rec in self.track.finish(self._t_last):
-                self._record(rec)
+            self._finish_tracks()
             self._update_due = False
             if self.startup.active:
                 if len(self.track):
@@ -213,6 +220,11 @@ class Smoother:
             self.stats.extra["pending"] = self.anchors.init.pending(self.anchors.index)
         except Exception as e:  # noqa: BLE001
             self._error(e)
+
+    def _finish_tracks(self) -> None:
+        """The ranges still waiting for odometry, and the last keyframe."""
+        for rec in self.track.finish(self._t_last):
+            self._record(rec)
 
     def final_trajectory(self) -> Trajectory:
         return self.track.final_trajectory()

@@ -278,7 +278,7 @@ class Track:
             kn = k[has_next]
             step = self._step.array()[kn]
             back = compose_many(P[kn + 1], between_many(step, rel[has_next]))
-            kf_t = np.frombuffer(self.kf_t, dtype=float)
+            kf_t = np.asarray(self.kf_t, dtype=float)  # an array('d'), or a robot's view (robots.py)
             t0, t1 = kf_t[kn], kf_t[kn + 1]
             w = np.clip((ev_t[has_next] - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)
             f = fwd[has_next]

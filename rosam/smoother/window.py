@@ -45,6 +45,7 @@ class Window:
         self.lo = 0  # oldest keyframe still in the window
         self.betweens: deque[BetweenRecord] = deque()
         self.range_recs: deque[RangeRecord] = deque()
+        self.extra_recs: deque = deque()  # (record, factor maker): add_factor
         self.n_solved = 0  # keyframes the solver holds (the newer ones wait for information)
         # Full iSAM2's update costs what its growing tree costs, not a call's overhead: there
         # waiting saves nothing and makes the update after it the slower (Plaza1 p99 twice).
@@ -75,10 +76,12 @@ class Window:
             self.isam.update(graph, values, stamps)
 
     # ------------------------------------------------------------------ start
-    def start(self, betweens, ranges, known_priors) -> None:
+    def start(self, betweens, ranges, known_priors, extras=()) -> None:
         """Seed the window with the start-up window's factors at the start-up batch's
-        estimate (the window marginalises what is older than its lag at once)."""
+        estimate (the window marginalises what is older than its lag at once). ``extras``:
+        (record, factor maker) pairs of other kinds (ranges between robots)."""
         self.betweens, self.range_recs = deque(betweens), deque(ranges)
+        self.extra_recs = deque(extras)
         self.n_ranges = len(ranges)
         tr, an = self.track, self.anchors
         n = len(tr)
@@ -94,6 +97,8 @@ class Window:
         for rec in ranges:
             graph.add(self.cv.factor(rec))
             self.scale.add(rec)
+        for rec, make in extras:
+            graph.add(make(rec))
         self.hold.add_to(graph, an.calib, self._hold_factor)
         values = current_values(tr, an, 0, n, bias=self.cv.native)
         stamps = {X(i): self.track.kf_t[i] for i in range(n)}
@@ -139,6 +144,12 @@ class Window:
 
     def _hold_factor(self, ck, sigma: float):
         return self.cv.prior(ck, UNIT, np.eye(2) * sigma ** 2)
+
+    def add_factor(self, rec, make) -> None:
+        """A factor of another kind (a robot-to-robot range): queued now, and made again from
+        ``rec`` by ``make`` when the window is rebuilt while ``rec.first`` is in it."""
+        self.extra_recs.append((rec, make))
+        self._new["graph"].add(make(rec))
 
     def pending(self) -> bool:
         return self._new["graph"].size() > 0
@@ -269,6 +280,9 @@ class Window:
             wb.popleft()
         while wr and wr[0].k < lo:
             wr.popleft()
+        we = self.extra_recs
+        while we and we[0][0].first < lo:
+            we.popleft()
 
     def read_all(self) -> None:
         """Every window variable's current estimate (before a rebuild, at the end)."""
@@ -292,7 +306,8 @@ class Window:
         """Keyframes waiting for the solver follow their solved predecessor by odometry."""
         P = self.track.kf_pose
         for rec in self._waiting(n):
-            P[rec.j] = compose(P[rec.i], rec.rel)
+            if rec.i != rec.j:  # (i == j: a robot's start prior; its pose stays)
+                P[rec.j] = compose(P[rec.i], rec.rel)
 
     def _waiting(self, n: int) -> list[BetweenRecord]:
         """The odometry records of keyframes n_solved..n-1 (not yet in the solver)."""
@@ -403,6 +418,9 @@ class Window:
                 for rec in recs:
                     if rec.k >= lo_try:
                         g.add(self.cv.factor(rec))
+                for rec, make in self.extra_recs:
+                    if rec.first >= lo_try:
+                        g.add(make(rec))
             values = current_values(tr, an, lo_try, n, bias=self.cv.native)
             stamps = {X(i): tr.kf_t[i] for i in range(lo_try, n)}
             for k in values.keys():

@@ -1,0 +1,267 @@
+"""The smoother of several robots: one window over every robot's keyframes, the shared
+anchors, and the ranges between robots (``JointSmoother``, the ``rosam`` estimator when the
+source names several robots and they can share one frame: see ``can_share_frame``).
+
+Each robot keeps its own track (robots.py: keyframes, odometry or the motion prior, ranges
+placed at their own times); their keyframes are numbered in one sequence, so start-up,
+window, anchors and refine are the one-robot parts, unchanged. The frame: the robot that
+makes the first keyframe (x0) has the gauge prior, as one robot does. Every other robot
+joins with a prior on its own first keyframe:
+- its stated start pose, when the source states every robot's (one frame for all); or
+- with 3+ known anchors, the start the known anchors fix (``StartHold``, as for one robot),
+  once the window runs; the heading is then left to the ranges (its prior is wide).
+A robot that is silent for over half the lag re-joins the same way, from its dead-reckoned
+pose: the window has marginalised its last keyframe by then.
+
+A range between two robots is a factor between each one's newest keyframe, at the offset
+of the odometry since (its uncertainty folded into the sigma), robust like the anchor ranges.
+It waits for nothing: a range while either robot is not in the window is counted
+(``inter_robot_ranges_waiting``) and left out.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rosam.core.estimator import Estimate, EstimatorStats
+from rosam.core.events import Event, OdometryEvent, RobotRangeEvent
+from rosam.core.se2 import integrate
+from rosam.core.source import EstimatorContext
+from rosam.core.trajectory import Trajectory
+from rosam.core.validate import usable
+
+from .graph import BetweenRecord, RobotRangeRecord, X, robot_range
+from .robots import MultiTrack
+from .smoother import Smoother
+from .startup import StartHold
+from .track import Track
+from .window import SOLVER_ERRORS
+
+
+def can_share_frame(context: EstimatorContext, robots: list) -> bool:
+    """Whether several robots can be placed in one frame from the start: every robot's start
+    pose stated, or 3+ known anchors to fix each one's."""
+    stated = dict(context.start_poses)
+    return all(r in stated for r in robots) or len(context.known_anchors) >= 3
+
+
+class JointSmoother(Smoother):
+    many_robots = True
+
+    def __init__(self, config=None, context: EstimatorContext | None = None, robots: list | None = None):
+        context = context or EstimatorContext()
+        super().__init__(config, context)
+        self._ctx = context
+        self._stated = dict(context.start_poses)
+        self._known = {a.id: a for a in context.known_anchors}
+        self.start_hold = None  # each robot is held on its own (_arrive)
+        self.startup.check_start = False  # a stated start per robot is judged by nothing here
+        self._holds: dict = {}  # robot -> StartHold, or None when it cannot be placed
+        self._joined: set = set()
+        self._robot_stats: dict = {}
+        self._marg: dict = {}  # robot -> (keyframe, updates, covariance)
+        self._refined = False
+        self._announced = list(robots or [])
+
+    def _new_track(self, noise, start, start_cov, spill: bool):
+        cfg = self.cfg
+        self._noise = noise
+        return MultiTrack(lambda robot, s, c: Track(cfg.window, cfg.odometry, noise, s, c, spill=spill))
+
+    # ------------------------------------------------------------------ intake
+    def process(self, event: Event) -> None:
+        if self._t_last is not None and event.t < self._t_last:
+            self.stats.events_dropped += 1
+            return
+        if not usable(event):
+            self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
+            return
+        try:
+            self._route(event)
+            self._t_last = event.t
+        except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
+            self._error(e)
+
+    def _route(self, event: Event) -> None:
+        if isinstance(event, RobotRangeEvent):
+            self._robot_range(event)
+            return
+        r = event.robot
+        if r not in self.track.tracks and r not in self._holds:
+            self._arrive(r)
+        if r in self._holds:
+            self._hold_robot(r, event)
+        else:
+            self._take(r, event)
+
+    def _arrive(self, r) -> None:
+        stated = self._stated.get(r, self._ctx.start_pose if not self._stated else None)
+        if stated is not None:
+            self.track.add_robot(r, np.array(stated, dtype=float), self.first_pose_cov())
+        elif len(self._known) >= 3:
+            self._holds[r] = StartHold(self.cfg, self._known, self._stats(r))
+        elif not self.track.order:  # the first robot without a frame to join: it is the frame
+            self.track.add_robot(r, np.zeros(3), self.first_pose_cov())
+        else:
+            self._holds[r] = None
+        if not self.track.order or self.track.order[0] != r:
+            return
+        self.startup.heading_known = stated is not None
+
+    def _hold_robot(self, r, event: Event) -> None:
+        hold = self._holds[r]
+        if hold is None:  # nothing to place it from: counted, never estimated
+            self._count(r, "events_unplaced")
+            return
+        lead_ready = bool(self.track.order) and not self.startup.active
+        fix = hold.add(event)
+        if fix is None or not (lead_ready or not self.track.order):
+            return
+        start, cov = hold.gauge(*fix)
+        del self._holds[r]
+        held = hold.held
+        if self.track.order:  # a robot joining the window: the part older than half the lag is dead-reckoned
+            t_cut = held[-1].t - 0.5 * self.cfg.window.lag_s
+            for ev in held:
+                if ev.t < t_cut and isinstance(ev, OdometryEvent):
+                    start = integrate(start, ev)
+            held = [ev for ev in held if ev.t >= t_cut]
+        else:
+            self.startup.heading_known = False
+        self.track.add_robot(r, start, cov)
+        for ev in held:
+            self._take(r, ev)
+
+    def _take(self, r, event: Event) -> None:
+        st = self.stats
+        used, rejected = st.ranges_used, st.ranges_rejected
+        self.track.current = r
+        for rec in self.track.take(r, event):
+            self._record(rec)
+        if r not in self._joined and len(self.track.tracks[r]):
+            self._joined.add(r)
+            rec = self.track.start_record(r)
+            if rec is not None:
+                self._keyframe(rec)
+        self._solve_if_due()
+        s = self._stats(r)
+        s.ranges_used += st.ranges_used - used
+        s.ranges_rejected += st.ranges_rejected - rejected
+
+    def _solve_if_due(self) -> None:
+        if self._update_due and self.window.worth_solving():
+            self._update_due = False
+            self.window.update()
+            self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
+
+    def _record(self, rec) -> None:
+        if isinstance(rec, BetweenRecord) and rec.i != rec.j and \
+                self.track.kf_t[rec.j] - self.track.kf_t[rec.i] > 0.5 * self.cfg.window.lag_s:
+            # silent for over half the lag: the window has let its last pose go; re-join
+            tr = self.track.tracks[self.track.robot_at(rec.j)]
+            rec.i, rec.cv = rec.j, None
+            rec.rel = np.array(self.track.kf_pose[rec.j], dtype=float)
+            rec.cov = np.array(tr.kf_cov, dtype=float)
+        super()._record(rec)
+
+    def _robot_range(self, ev: RobotRangeEvent) -> None:
+        a, b = ev.robot, ev.other
+        ta, tb = self.track.tracks.get(a), self.track.tracks.get(b)
+        if ta is None or tb is None or not len(ta) or not len(tb) or \
+                not (self.startup.active or self.window.isam is not None):
+            self._count(a, "inter_robot_ranges_waiting")
+            return
+        sigma = ev.sigma * self._noise.stated_factor if ev.sigma else self._noise.sigma
+        sig = math.sqrt(sigma ** 2 + ta.inc.var_xy() + tb.inc.var_xy())
+        rec = RobotRangeRecord(self.track.newest_of(a), np.array(ta.inc.xyt[:2]), self.track.newest_of(b),
+                               np.array(tb.inc.xyt[:2]), float(ev.range), sig, float(ev.t), self.ranges.noise(sig))
+        if self.startup.active:  # into the start-up batch, and the window it seeds
+            self.log.robot_ranges.append(rec)
+        else:
+            self.window.add_factor(rec, robot_range)
+            if self.log.keep:
+                self.log.robot_ranges.append(rec)
+        for r in (a, b):
+            self._count(r, "inter_robot_ranges_used")
+        self.stats.extra["inter_robot_ranges_used"] = self.stats.extra.get("inter_robot_ranges_used", 0) + 1
+        self._update_due = True
+        self._solve_if_due()
+
+    def _finish_tracks(self) -> None:
+        for r, hold in list(self._holds.items()):  # never fixed: placed as one robot would be
+            if hold is not None and hold.held:
+                del self._holds[r]
+                self.track.add_robot(r, *hold.gauge(*hold.without_fix()))
+                for ev in hold.held:
+                    self._take(r, ev)
+        for r in self.track.order:
+            self.track.current = r
+            for rec in self.track.finish(r, self._t_last):
+                self._record(rec)
+
+    # ------------------------------------------------------------------ many robots
+    def _stats(self, r) -> EstimatorStats:
+        s = self._robot_stats.get(r)
+        if s is None:
+            s = self._robot_stats[r] = EstimatorStats()
+        return s
+
+    def _count(self, r, key: str) -> None:
+        s = self._stats(r)
+        s.extra[key] = s.extra.get(key, 0) + 1
+        if key != "inter_robot_ranges_used":
+            self.stats.extra[key] = self.stats.extra.get(key, 0) + 1
+
+    def robots(self) -> list:
+        return list(self.track.order) + [r for r in self._holds if r not in self.track.tracks]
+
+    def _marginal(self, r, k: int):
+        """Robot ``r``'s newest solved keyframe's marginal (cached until the next update)."""
+        w = self.window
+        if w.isam is None or k >= w.n_solved:
+            return None
+        n = self.stats.extra["updates"]
+        hit = self._marg.get(r)
+        if hit is not None and hit[0] == k and hit[1] == n:
+            return hit[2]
+        try:
+            cov = w.isam.marginalCovariance(X(k))
+        except SOLVER_ERRORS as e:
+            self._error(e, solver=True)
+            return None
+        cov = cov if np.all(np.isfinite(cov)) else None
+        self._marg[r] = (k, n, cov)
+        return cov
+
+    def estimate_of(self, r) -> Estimate | None:
+        tr = self.track.tracks.get(r)
+        if tr is None or not len(tr):
+            return None
+        now = tr.pose_now(self._marginal(r, self.track.newest_of(r)))
+        if now is None:
+            return None
+        return Estimate(t=float(self._t_last), pose=now[0], cov=self._world_cov(now[0], now[1]),
+                        anchors=self.anchors.out, calibration=self.calibration(),
+                        pending=self.anchors.init.pending(self.anchors.index))
+
+    def estimate(self) -> Estimate | None:
+        return self.estimate_of(self.track.lead_robot) if self.track.order else None
+
+    def final_trajectory_of(self, r) -> Trajectory:
+        tr = self.track.tracks.get(r)
+        return Trajectory.empty() if tr is None else tr.final_trajectory()
+
+    def final_trajectory(self) -> Trajectory:
+        return self.final_trajectory_of(self.track.lead_robot) if self.track.order else Trajectory.empty()
+
+    def refine(self) -> Trajectory:
+        out = super().refine()
+        self._refined = True
+        return out
+
+    def refined_of(self, r) -> Trajectory | None:
+        return self.final_trajectory_of(r) if self._refined else None
+
+    def stats_of(self, r) -> EstimatorStats:
+        return self._stats(r)
