@@ -164,3 +164,18 @@ def test_robot_ranges_before_a_robot_is_in_the_window_are_counted_not_fatal():
     for r in "AB":
         est = j.estimate_of(r)
         assert est is not None and np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))
+
+
+def test_the_report_shows_every_robot(tmp_path):
+    from rosam.pipeline import compare
+
+    src, _ = shared_field(duration_s=20, n_robot_ranges=40)
+    res = compare(src, ["rosam", "deadreckoning"], Config(), tmp_path / "cmp", refine=False, progress=False, rrd=False)
+    md = (tmp_path / "cmp" / "report.md").read_text()
+    assert "## Robots" in md
+    for name in ("rosam", "deadreckoning"):
+        for r in "AB":
+            assert f"| {name} | {r} |" in md
+    assert (tmp_path / "cmp" / "report.png").stat().st_size > 10_000
+    views = __import__("rosam.report.geometry", fromlist=["x"]).estimator_views(res.result)
+    assert all(set(v.robot_paths) == {"A", "B"} for v in views)

@@ -37,6 +37,9 @@ def _far_behind(views: list[EstimatorView], ratio: float = 4.0) -> set[str]:
     return {n for n, e in errs.items() if np.isfinite(e) and e > ratio * min(finite)}
 
 
+ROBOT_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")  # one per robot, in every estimator's colour
+
+
 def _draw_map(ax, views: list[EstimatorView], meta) -> None:
     gt = meta.ground_truth
     if gt is not None and len(gt.trajectory):
@@ -47,8 +50,16 @@ def _draw_map(ax, views: list[EstimatorView], meta) -> None:
     # the most accurate path on top: a worse one drawn over it would hide the comparison
     rank = {v.name: i for i, v in enumerate(sorted(views, key=lambda v: -_rms(v.error) if np.isfinite(_rms(v.error))
                                                    else 0.0))}
+    for r, traj in (gt.robots.items() if gt is not None else ()):
+        ax.plot(traj.xy[:, 0], traj.xy[:, 1], color=TRUTH_COLOR, lw=WIDTH_PT["truth"], alpha=0.6, zorder=1)
     for v in views:
-        xy = v.aligned(v.best)
+        if v.robot_paths:  # several robots: a path each, a marker per robot
+            for i, (r, xy) in enumerate(v.robot_paths.items()):
+                ax.plot(xy[:, 0], xy[:, 1], color=kind_color(v.color, v.label), ls=KIND_DASH[v.label],
+                        lw=WIDTH_PT[v.label], marker=ROBOT_MARKERS[i % len(ROBOT_MARKERS)],
+                        markevery=max(len(xy) // 12, 1), ms=5, label=f"{v.name} robot {r or 'default'} ({v.label})",
+                        zorder=2)
+        xy = v.aligned(v.best) if not v.robot_paths else np.zeros((0, 2))
         if len(xy):
             lw = WIDTH_PT[v.label]
             ax.plot(xy[:, 0], xy[:, 1], color=kind_color(v.color, v.label), ls=KIND_DASH[v.label],

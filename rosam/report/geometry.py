@@ -41,6 +41,8 @@ class EstimatorView:
     rpe_t: np.ndarray | None = None  # start of each RPE pair, seconds since the first event
     rpe: np.ndarray | None = None  # translational RPE of each pair (m)
     rpe_delta: str = ""  # "10 m": the stretch each pair spans
+    # several robots: each robot's best path in the drawing frame (one alignment for all)
+    robot_paths: dict = field(default_factory=dict)
 
     @property
     def online_is_best(self) -> bool:
@@ -119,10 +121,43 @@ def estimator_view(name: str, run, result, color: str, evaluation=None) -> Estim
             _, T_on = ate(online, gt, **how)
             t, e = position_errors(online, gt, T_on)
             v.online_error_t, v.online_error = t - t0, e
+    if run.robots:
+        _robot_paths(v, run, gt, how, t0)
     v.anchors = _aligned_anchors(best_est, v.T)
     v.residuals = range_residuals(best, best_est, result.ranges)
     v.residual_t = _residual_times(best, best_est, result.ranges) - t0
     return v
+
+
+def _robot_paths(v: EstimatorView, run, gt, how: dict, t0: float) -> None:
+    """Several robots: each one's best path, all carried by the one alignment the joint ATE
+    used (their placement relative to each other is part of what is drawn)."""
+    from rosam.metrics_robots import _method, joint_ate, robot_truth
+
+    best = {r: (rr.refined if rr.refined is not None and len(rr.refined) else rr.final) for r, rr in run.robots.items()}
+    truths = {r: robot_truth(gt, r) for r in run.robots}
+    if any(t is not None for t in truths.values()):
+        a, T = joint_ate(best, truths, *_method(how))
+        if np.isfinite(a):
+            v.T = T
+            v.error_t, v.error = _errors(best, truths, T, t0)
+        online = {r: rr.online.trajectory() for r, rr in run.robots.items()}
+        a, T_on = joint_ate(online, truths, *_method(how))
+        if np.isfinite(a):
+            v.online_error_t, v.online_error = _errors(online, truths, T_on, t0)
+    v.robot_paths = {r: v.aligned(t) for r, t in best.items() if t is not None and len(t)}
+
+
+def _errors(trajs: dict, truths: dict, T: Rigid2D, t0: float):
+    """Every robot's aligned position errors, in time order (one curve for all robots)."""
+    parts = [position_errors(traj, truths[r], T) for r, traj in trajs.items()
+             if traj is not None and len(traj) and truths.get(r) is not None]
+    if not parts:
+        return None, None
+    t = np.concatenate([p[0] for p in parts])
+    e = np.concatenate([p[1] for p in parts])
+    order = np.argsort(t, kind="stable")
+    return t[order] - t0, e[order]
 
 
 def estimator_views(result, evaluation=None) -> list[EstimatorView]:

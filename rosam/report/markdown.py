@@ -78,6 +78,23 @@ def anchor_rows(metrics: dict) -> list[list[str]] | None:
                                              for a in ids]
 
 
+ROBOT_COLUMNS = [("ATE online", "ate_online_m", ".3f"), ("ATE final", "ate_final_m", ".3f"),
+                 ("ATE refined", "ate_refined_m", ".3f"), ("ranges used", "ranges_used", "d"),
+                 ("rejected", "ranges_rejected", "d"), ("robot-to-robot used", "inter_robot_ranges_used", "d")]
+
+
+def robot_rows(metrics: dict) -> list[list[str]] | None:
+    """Several robots: a row per estimator and robot; None for a run of one robot."""
+    ests = {n: m["robots"] for n, m in metrics["estimators"].items() if m.get("robots")}
+    if not ests:
+        return None
+    rows = [["estimator", "robot"] + [c[0] for c in ROBOT_COLUMNS]]
+    for n, robots in ests.items():
+        for r, m in robots.items():
+            rows.append([n, r or "default"] + [_cell(m.get(k), f) for _, k, f in ROBOT_COLUMNS])
+    return rows
+
+
 def evaluation_note(metrics: dict, config) -> str:
     """What the table's figures mean, with the settings that made them."""
     ev = getattr(config, "evaluation", None)
@@ -125,6 +142,10 @@ def report_markdown(metrics: dict, meta, config, config_path: str | None, skippe
     anchors = anchor_rows(metrics)
     if anchors:
         parts += ["", md_table(anchors)]
+    robots = robot_rows(metrics)
+    if robots:
+        parts += ["", "## Robots", "", "Each robot aligned on its own; the metrics table above scores all robots "
+                  "together under one alignment.", "", md_table(robots)]
     if image:
         parts += ["", f"![comparison]({image})"]
     parts += ["", "## Versions", "", md_table([["package", "version"]] + [[k, v] for k, v in versions().items()])]
