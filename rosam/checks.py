@@ -4,8 +4,8 @@ Each check adds its figures to the estimator's metrics.json entry and returns a 
 warning for the console (also in metrics.json's ``warnings`` and report.md): internal errors
 (an estimator's exception), solver errors it survived, stalls (one process() call far longer
 than the rest, which a p99 hides), trajectories too short to score, ranges given but none used,
-ground truth on another clock than the estimates, a start pose the known anchors refute, and anchors further from the truth than their
-own covariance admits. ``clean_truth`` runs before the pass: a source's ground truth with
+ground truth on another clock than the estimates, a start pose the known anchors refute, anchors further from the truth than their
+own covariance admits, and robots or robot-to-robot ranges an estimator left out. ``clean_truth`` runs before the pass: a source's ground truth with
 non-finite poses or times going back is cut to its usable rows.
 """
 from __future__ import annotations
@@ -30,7 +30,27 @@ def run_warnings(result, metrics: dict, config) -> list[str]:
         warnings += _no_ranges_used(name, run, m, result)
         warnings += _truth_elsewhere(name, run, result, config.run.min_truth_overlap)
         warnings += _overconfident_anchors(name, m, config.run.anchor_overconfidence_sigmas)
+        warnings += _robots_left_out(name, m)
     return warnings
+
+
+def _robots_left_out(name: str, m: dict) -> list[str]:
+    """Several robots: robot-to-robot ranges an estimator could not use, and robots it
+    could not place in the frame (their events were not used)."""
+    st = m.get("stats") or {}
+    out = []
+    dropped = int(st.get("robot_ranges_dropped") or 0)
+    if dropped:
+        out.append(f"{name} estimates each robot alone: {dropped} robot-to-robot range(s) were not used")
+    waiting = int(st.get("inter_robot_ranges_waiting") or 0)
+    if waiting:
+        out.append(f"{name}: {waiting} robot-to-robot range(s) came while one of their robots was not in the "
+                   "estimate (not placed yet, or never seen) and were left out")
+    unplaced = int(st.get("events_unplaced") or 0)
+    if unplaced:
+        out.append(f"{name}: {unplaced} event(s) of robots that could not be placed in the frame (no stated "
+                   "start pose and fewer than 3 known anchors) were not used")
+    return out
 
 
 def clean_truth(meta) -> str | None:
@@ -56,7 +76,7 @@ def clean_truth(meta) -> str | None:
     dropped, bad_anchors = int(len(t) - keep.sum()), len(gt.anchors) - len(anchors)
     if not dropped and not bad_anchors:
         return None
-    meta.ground_truth = GroundTruth(Trajectory(t[keep], poses[keep]), anchors, gt.valid_from)
+    meta.ground_truth = GroundTruth(Trajectory(t[keep], poses[keep]), anchors, gt.valid_from, dict(gt.robots))
     return (f"ground truth: {dropped} of {len(t)} pose(s) left out (non-finite, or time not increasing)"
             + (f", {bad_anchors} anchor(s) with a non-finite position" if bad_anchors else "")
             + "; metrics use the rest")

@@ -179,3 +179,14 @@ def test_the_report_shows_every_robot(tmp_path):
     assert (tmp_path / "cmp" / "report.png").stat().st_size > 10_000
     views = __import__("rosam.report.geometry", fromlist=["x"]).estimator_views(res.result)
     assert all(set(v.robot_paths) == {"A", "B"} for v in views)
+
+
+def test_left_out_robot_ranges_and_robots_are_warned():
+    src, _ = shared_field(duration_s=15, n_robot_ranges=20)
+    events = list(src) + [RobotRangeEvent(7.0, "A", "ghost", 3.0)]
+    events.sort(key=lambda e: e.t)
+    src = Source(src.meta, events)
+    res = run_pipeline(src, ["rosam", "ekf"], Config(), refine=False, progress=False)
+    w = " | ".join(res.metrics["warnings"])
+    assert "ekf estimates each robot alone: 21 robot-to-robot range(s) were not used" in w
+    assert "rosam: 1 robot-to-robot range(s) came while one of their robots was not in the estimate" in w
