@@ -1,5 +1,6 @@
 """PyFG in (pyfg: source) and out (rosam export --format pyfg): the GOATS files from the gtsam
 wheel, hand-written files for every rule of the format, and a round trip that keeps every event."""
+import dataclasses
 import io
 import math
 
@@ -9,7 +10,7 @@ import pytest
 from rosam.cli import main as cli_main
 from rosam.config import load_config
 from rosam.core.errors import SourceError
-from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.events import OdometryEvent, RangeEvent, RobotRangeEvent, event_key
 from rosam.core.se2 import integrate
 from rosam.metrics import ate
 from rosam.sources import open_source
@@ -84,7 +85,7 @@ EDGE_RANGE 1700000002000000000 A2 L0
 
 
 def test_rules_of_the_format(tmp_path):
-    src = _open(tmp_path, GRAPH)
+    src = _open(tmp_path, GRAPH, "?robot=A")
     evs = list(src)
     assert [type(e).__name__[0] for e in evs] == ["O", "R", "R", "O"]
     o1, r0, r7, o2 = evs
@@ -220,3 +221,95 @@ def test_truth_consistency_is_measured(tmp_path):
     assert _open(tmp_path, one_frame).meta.extra["truth_range_residual_median_m"] == pytest.approx(0.5)
     # the GOATS files: poses are the odometry chain from the origin, landmarks in the survey's frame
     assert open_source("pyfg:goats_15", CFG).meta.extra["truth_range_residual_median_m"] > 100
+
+
+# -- several robots (issue 23): a CORA-style file, two robots sharing landmarks, ranging each other
+
+def cora_graph(extra: str = "") -> str:
+    """Robot A: poses A0..A20 at 1 s, a prior on A0; robot B: poses B0..B50 at 0.3 s from t = 0,
+    no prior; landmarks L0, L1; each robot ranges both landmarks at every pose; A12 <-> B40
+    (both at t = 12 s) and A20 <-> B50 (its own stamp, 15 s) are ranges between the robots."""
+    lines = ["VERTEX_XY L0 0.0 0.0", "VERTEX_XY L1 10.0 0.0",
+             "VERTEX_SE2:PRIOR 0.0 A0 1.0 2.0 0.0 1e-6 0 0 1e-6 0 1e-8"]
+    for robot, n, dt, y in (("A", 21, 1.0, 2.0), ("B", 51, 0.3, -3.0)):
+        for k in range(n):
+            lines.append(f"VERTEX_SE2 {k * dt!r} {robot}{k} {1.0 + 0.2 * k!r} {y} 0.0")
+        for k in range(1, n):
+            lines.append(f"EDGE_SE2 {k * dt!r} {robot}{k - 1} {robot}{k} 0.2 0.0 0.0 1e-4 0 0 1e-4 0 1e-6")
+        for k in range(n):
+            lines.append(f"EDGE_RANGE {k * dt!r} {robot}{k} L0 {math.hypot(1.0 + 0.2 * k, y)!r} 0.01")
+            lines.append(f"EDGE_RANGE {k * dt!r} L1 {robot}{k} {math.hypot(9.0 - 0.2 * k, y)!r} 0.04")
+    lines += ["EDGE_RANGE 12.0 A12 B40 5.1 0.01", "EDGE_RANGE 15.0 A20 B50 5.0 0.0"]
+    return "\n".join(lines) + "\n" + extra
+
+
+def test_a_cora_style_file_gives_every_robot_by_default(tmp_path):
+    src = _open(tmp_path, cora_graph())
+    evs = list(src)
+    assert all(a.t <= b.t for a, b in zip(evs, evs[1:]))
+    between = [e for e in evs if isinstance(e, RobotRangeEvent)]
+    assert [(e.t, e.robot, e.other, e.range, e.sigma) for e in between] == \
+        [(12.0, "A", "B", 5.1, pytest.approx(0.1)), (15.0, "A", "B", 5.0, None)]
+    odo = [e for e in evs if isinstance(e, OdometryEvent)]
+    ranges = [e for e in evs if isinstance(e, RangeEvent)]
+    assert sorted({e.robot for e in odo}) == sorted({e.robot for e in ranges}) == ["A", "B"]
+    assert [sum(e.robot == r for e in odo) for r in "AB"] == [20, 50]
+    assert [sum(e.robot == r for e in ranges) for r in "AB"] == [42, 102]
+    assert {e.anchor for e in ranges} == {"0", "1"}
+    meta = src.meta
+    assert meta.robots == ["A", "B"]
+    assert meta.start_poses == {"A": (1.0, 2.0, 0.0)} and meta.start_pose == (1.0, 2.0, 0.0)  # B: no prior
+    gt = meta.ground_truth
+    assert {r: len(t) for r, t in gt.robots.items()} == {"A": 21, "B": 51}
+    assert gt.robots["B"].t[40] == pytest.approx(12.0) and gt.robots["B"].poses[40][1] == -3.0
+    assert len(gt.trajectory) == 21  # the first robot's
+    assert meta.extra["truth_range_residual_median_m"] < 1e-9  # each robot against its own truth
+    assert src.problems.as_dict() == {"non-positive range variance": 1}  # A20 B50 states no sigma
+    assert "2 between robots" in meta.description
+
+
+def test_robot_option_keeps_one_robot_of_several_as_a_one_robot_stream(tmp_path):
+    multi = list(_open(tmp_path, cora_graph()))
+    for robot in "AB":
+        one = _open(tmp_path, cora_graph(), f"?robot={robot}")
+        evs = list(one)
+        assert all(e.robot is None for e in evs) and not any(isinstance(e, RobotRangeEvent) for e in evs)
+        assert one.meta.robots == [] and one.meta.start_poses == {} and one.meta.ground_truth.robots == {}
+        # the same events as that robot's share of the joint stream, naming no robot
+        mine = [dataclasses.replace(e, robot=None) for e in multi if not isinstance(e, RobotRangeEvent)
+                and e.robot == robot]
+        assert [event_key(e) for e in evs] == [event_key(e) for e in mine]
+        assert one.problems.counts["unused range to another robot"] == 2
+    assert _open(tmp_path, cora_graph(), "?robot=B").meta.start_pose is None
+
+
+def test_a_file_of_one_robot_names_no_robot():
+    for name in ("goats_15", "goats_16"):
+        src = open_source(f"pyfg:{name}", CFG)
+        assert all(e.robot is None for e in src) and src.meta.robots == [] and not src.meta.ground_truth.robots
+
+
+def test_bad_multi_robot_input_is_counted_never_raised(tmp_path):
+    bad = ("EDGE_RANGE 3.0 A3 C7 4.0 0.01\n"     # C has no pose in the file
+           "EDGE_RANGE 3.0 C7 L0 4.0 0.01\n"     # nor here
+           "EDGE_RANGE 3.0 A3 A5 1.0 0.01\n"     # two poses of one robot
+           "VERTEX_SE2 3.0 A3 9.0 9.0 0.0\n")    # A3 again, elsewhere: the first kept
+    src = _open(tmp_path, cora_graph(bad))
+    evs = list(src)
+    c = src.problems.counts
+    assert c["range naming a robot with no poses"] == 2 and c["range between two poses of one robot"] == 1
+    assert c["conflicting repeated vertex"] == 1 and not src.problems.fatal
+    assert src.meta.robots == ["A", "B"] and src.meta.ground_truth.robots["A"].poses[3][0] == pytest.approx(1.6)
+    assert sum(isinstance(e, RobotRangeEvent) for e in evs) == 2
+
+
+def test_unstamped_robot_ranges_take_the_first_poses_time_and_say_when_the_other_differs(tmp_path):
+    text = ("VERTEX_SE2 0 A0 0 0 0\nVERTEX_SE2 0 A1 1 0 0\nEDGE_SE2 0 A0 A1 1 0 0 1 0 0 1 0 1\n"
+            "VERTEX_SE2 0 B0 0 5 0\nVERTEX_SE2 0 B1 1 5 0\nVERTEX_SE2 0 B2 2 5 0\n"
+            "EDGE_SE2 0 B0 B1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 0 B1 B2 1 0 0 1 0 0 1 0 1\n"
+            "EDGE_RANGE 0 A1 B1 5.0 0.01\nEDGE_RANGE 0 B2 A1 5.1 0.01\n")
+    src = _open(tmp_path, text, "?dt=2")
+    between = [e for e in src if isinstance(e, RobotRangeEvent)]
+    assert [(e.t, e.robot, e.other) for e in between] == [(2.0, "A", "B"), (4.0, "B", "A")]
+    assert src.problems.counts["robot-to-robot range between poses at different times"] == 1
+    assert src.meta.robots == ["A", "B"] and src.meta.start_poses == {} and src.meta.start_pose is None

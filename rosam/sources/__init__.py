@@ -27,7 +27,7 @@ SOURCES: dict[str, tuple[str, str, bool, str]] = {
     "bag": ("rosam.sources.bag", "open_bag", True,
             "bag:PATH[?ranges=/uwb/*/distance&odom=..&gt=/vicon/robot], ROS 1 .bag, ROS 2 bag folder, .mcap or .db3"),
     "pyfg": ("rosam.sources.pyfg", "open_pyfg", True,
-             "pyfg:PATH[?robot=A], a PyFG factor graph (CORA); pyfg:goats_15 / goats_16 from the gtsam wheel"),
+             "pyfg:PATH[?robot=A&dt=1], a PyFG factor graph (CORA): every robot, ?robot=ID for one; pyfg:goats_15 / goats_16 from the gtsam wheel"),
 }
 
 DEFAULT_SOURCE = "plaza2"
