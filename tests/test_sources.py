@@ -170,3 +170,73 @@ def test_plaza_truth_read_from_the_cache_equals_the_mat_file(tmp_path, monkeypat
         assert np.array_equal(plaza._read_mat(mat)["GT"], raw["GT"])
     monkeypatch.setenv("XDG_CACHE_HOME", "/proc/no-such-dir")  # unwritable
     assert np.array_equal(plaza._read_mat(mat)["DRp"], raw["DRp"])
+
+
+# -- log format v3: several robots (issue 23)
+
+def _cora(tmp_path):
+    from test_pyfg import cora_graph
+    p = tmp_path / "cora.pyfg"
+    p.write_text(cora_graph())
+    return f"pyfg:{p}"
+
+
+def test_log_v3_round_trip_of_several_robots_through_rosam_export(tmp_path):
+    from rosam.cli import main as cli_main
+    spec = _cora(tmp_path)
+    src = open_source(spec, load_config())
+    out = tmp_path / "multi.jsonl"
+    assert cli_main(["export", spec, "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    header = json.loads(lines[0])
+    assert header["version"] == 3 and header["meta"]["robots"] == ["A", "B"]
+    assert {json.loads(line)["type"] for line in lines[1:]} == {"odom", "range", "robot_range"}
+    back = open_source(f"log:{out}", load_config())
+    assert list(back) == list(src) and not back.problems
+    m0, m1 = src.meta, back.meta
+    assert m1.robots == m0.robots and m1.start_poses == m0.start_poses and m1.start_pose == m0.start_pose
+    for r, traj in m0.ground_truth.robots.items():
+        assert np.array_equal(m1.ground_truth.robots[r].t, traj.t)
+        assert np.array_equal(m1.ground_truth.robots[r].poses, traj.poses)
+
+
+def test_a_one_robot_log_stays_version_2_and_keeps_a_named_tag(tmp_path):
+    from rosam.core.source import Source, SourceMeta
+    from rosam.sources.logfile import event_from_json, event_to_json
+    src = open_source(_cora(tmp_path) + "?robot=A", load_config())
+    path = tmp_path / "a.jsonl"
+    with open(path, "w") as f:
+        write_log(src, f)
+    header = json.loads(path.read_text().splitlines()[0])
+    assert header["version"] == 2 and "robots" not in header["meta"] and "robots" not in header["meta"]["ground_truth"]
+    assert '"robot"' not in path.read_text()
+    # a one-tag stream's tag is an optional key, as a signal is: readers that predate it ignore it
+    tagged = RangeEvent(1.0, "0CA8", 4.2, robot="T1")
+    assert event_to_json(tagged)["robot"] == "T1" and event_from_json(event_to_json(tagged)) == tagged
+    one = Source(SourceMeta("x"), [tagged])
+    with open(path, "w") as f:
+        write_log(one, f)
+    assert json.loads(path.read_text().splitlines()[0])["version"] == 2
+    assert list(open_source(f"log:{path}", load_config())) == [tagged]
+
+
+def test_log_v3_bad_robots_are_counted_not_fatal(tmp_path):
+    header = {"format": "rosam-log", "version": 3, "meta": {"name": "x", "robots": ["A", "B", "A"]}}
+    recs = [{"type": "odom", "t": 0.1, "dx": 0.1, "dy": 0.0, "dtheta": 0.0, "cov": None, "robot": "A"},
+            {"type": "range", "t": 0.2, "anchor": "0", "range": 3.0, "sigma": None, "robot": "C"},
+            {"type": "robot_range", "t": 0.3, "robot": "A", "other": "C", "range": 2.0, "sigma": None},
+            {"type": "robot_range", "t": 0.4, "robot": "A", "other": "", "range": 2.0, "sigma": None},
+            {"type": "robot_range", "t": 0.5, "robot": "A", "range": 2.0}]
+    path = tmp_path / "bad.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in [header] + recs))
+    src = open_source(f"log:{path}", load_config())
+    evs = list(src)
+    assert len(evs) == 3 and src.meta.robots == ["A", "B"]
+    c = src.problems.counts
+    assert c["robot listed twice"] == 1 and c["robot not in the header"] == 1 and c["malformed line"] == 2
+    path.write_text(json.dumps({"format": "rosam-log", "version": 4, "meta": {}}) + "\n")
+    with pytest.raises(SourceError, match="reads 1, 2, 3"):
+        open_source(f"log:{path}", load_config())
+    path.write_text(json.dumps({"format": "rosam-log", "version": 3, "meta": {"start_poses": {"A": [1, 2]}}}) + "\n")
+    with pytest.raises(SourceError, match="malformed header"):
+        open_source(f"log:{path}", load_config())

@@ -10,7 +10,19 @@ of three rows). Version 1 logs (``"distance"``, ``"dheading"``: wheel odometry) 
 A range the device gave signal quality for carries it as an optional ``"signal"`` object
 (rosam.core.events.Signal: ``rx_dbm``, ``fp_dbm``, ``quality``, ``nlos``); it is written only
 when present, so a log without it is byte for byte what it was, and readers that predate it
-ignore the key: the version stays 2.
+ignore the key: the version stays 2. So does a range's or an increment's optional ``"robot"``
+(the tag or robot that made it, e.g. a one-tag device capture's tag id).
+
+Version 3 is a log of several robots (the source's metadata names them: ``robots``, and per
+robot ``start_poses`` and ground truth ``ground_truth.robots``): every range and increment names
+its ``"robot"``, and a range between two robots is a record of its own,
+
+    {"type": "robot_range", "t": 12.5, "robot": "A", "other": "B", "range": 6.4, "sigma": null}
+
+A reader that predates it would merge the robots' odometry into one chain, hence the new
+version; a log of one robot is written as version 2, byte for byte what it was. The version is
+decided by the metadata because the header is written before the first event (a source is
+streamed, never held whole).
 
 Floats are written with Python's shortest round-trip repr, so write -> read gives back the
 very same numbers and a run on the log gives exactly the figures of a run on the source.
@@ -31,40 +43,63 @@ from typing import Iterable, TextIO
 import numpy as np
 
 from rosam.core.errors import SourceError
-from rosam.core.events import Event, OdometryEvent, RangeEvent, Signal
+from rosam.core.events import Event, OdometryEvent, RangeEvent, RobotRangeEvent, Signal
 from rosam.core.source import GroundTruth, KnownAnchor, Source, SourceMeta
 from rosam.core.trajectory import Trajectory
 from rosam.core.validate import number
 
 FORMAT = "rosam-log"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)
+VERSION = 2  # a log of one robot
+MULTI_ROBOT_VERSION = 3  # a log of several
+READABLE_VERSIONS = (1, 2, 3)
+
+
+def names_robots(meta: SourceMeta) -> bool:
+    """Whether the source is one of several robots (a version 3 log)."""
+    gt = meta.ground_truth
+    return bool(meta.robots or meta.start_poses or (gt is not None and gt.robots))
+
+
+def _trajectory_json(traj: Trajectory) -> dict:
+    return {"t": traj.t.tolist(), "poses": traj.poses.tolist()}
+
+
+def _trajectory(d: dict) -> Trajectory:
+    return Trajectory(np.array(d["t"], dtype=float), np.array(d["poses"], dtype=float))
 
 
 def meta_to_json(meta: SourceMeta) -> dict:
     gt = meta.ground_truth
-    return {
+    out = {
         "name": meta.name,
         "finite": meta.finite,
         "start_pose": list(meta.start_pose) if meta.start_pose is not None else None,
         "known_anchors": [{"id": a.id, "x": a.x, "y": a.y, "sigma": a.sigma} for a in meta.known_anchors],
         "description": meta.description,
         "ground_truth": None if gt is None else {
-            "t": gt.trajectory.t.tolist(),
-            "poses": gt.trajectory.poses.tolist(),
+            **_trajectory_json(gt.trajectory),
             "anchors": {k: list(v) for k, v in gt.anchors.items()},
             "valid_from": gt.valid_from,
         },
     }
+    # Several robots (version 3): written only when present, so a one-robot header is as it was.
+    if meta.robots:
+        out["robots"] = list(meta.robots)
+    if meta.start_poses:
+        out["start_poses"] = {k: list(v) for k, v in meta.start_poses.items()}
+    if gt is not None and gt.robots:
+        out["ground_truth"]["robots"] = {k: _trajectory_json(v) for k, v in gt.robots.items()}
+    return out
 
 
 def meta_from_json(d: dict, where: str) -> SourceMeta:
     try:
         gt = d.get("ground_truth")
         truth = None if gt is None else GroundTruth(
-            trajectory=Trajectory(np.array(gt["t"], dtype=float), np.array(gt["poses"], dtype=float)),
+            trajectory=_trajectory(gt),
             anchors={str(k): (float(v[0]), float(v[1])) for k, v in gt.get("anchors", {}).items()},
             valid_from=gt.get("valid_from"),
+            robots={_robot_id(k): _trajectory(v) for k, v in (gt.get("robots") or {}).items()},
         )
         sp = d.get("start_pose")
         return SourceMeta(
@@ -75,40 +110,68 @@ def meta_from_json(d: dict, where: str) -> SourceMeta:
                            for a in d.get("known_anchors", [])],
             ground_truth=truth,
             description=str(d.get("description", "")),
+            robots=[_robot_id(r) for r in _list(d.get("robots"), "robots")],
+            start_poses={_robot_id(k): _pose(v) for k, v in (d.get("start_poses") or {}).items()},
         )
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:  # IndexError: an anchor []
         raise SourceError(f"{where}: malformed header metadata ({type(e).__name__}: {e})") from None
 
 
+def _list(v, what: str) -> list:
+    if v is not None and not isinstance(v, list):
+        raise ValueError(f"{what} must be a list, got {v!r}")
+    return v or []
+
+
+def _pose(v) -> tuple[float, float, float]:
+    pose = tuple(float(x) for x in v)
+    if len(pose) != 3:
+        raise ValueError(f"a pose is (x, y, theta), got {v!r}")
+    return pose
+
+
 def event_to_json(ev: Event) -> dict:
     if isinstance(ev, RangeEvent):
         rec = {"type": "range", "t": ev.t, "anchor": ev.anchor, "range": ev.range, "sigma": ev.sigma}
-        if ev.signal is not None:
-            rec["signal"] = ev.signal.as_dict()
-        return rec
-    cov = None if ev.cov is None else [list(row) for row in ev.cov]
-    return {"type": "odom", "t": ev.t, "dx": ev.dx, "dy": ev.dy, "dtheta": ev.dtheta, "cov": cov}
+    elif isinstance(ev, RobotRangeEvent):
+        rec = {"type": "robot_range", "t": ev.t, "robot": ev.robot, "other": ev.other, "range": ev.range,
+               "sigma": ev.sigma}
+    else:
+        cov = None if ev.cov is None else [list(row) for row in ev.cov]
+        rec = {"type": "odom", "t": ev.t, "dx": ev.dx, "dy": ev.dy, "dtheta": ev.dtheta, "cov": cov}
+    if not isinstance(ev, RobotRangeEvent) and ev.robot is not None:
+        rec["robot"] = ev.robot
+    if not isinstance(ev, OdometryEvent) and ev.signal is not None:
+        rec["signal"] = ev.signal.as_dict()
+    return rec
 
 
 def event_from_json(d: dict) -> Event:
     """Raises KeyError/TypeError/ValueError on a malformed record (the reader counts those).
     Numbers must be JSON numbers: float() would take the string "4.2" and `true` as 1.0."""
     kind = d["type"]
+    robot = None if d.get("robot") is None else _robot_id(d["robot"])
     if kind == "range":
         sigma = d.get("sigma")
         return RangeEvent(number(d["t"], "t"), _anchor_id(d["anchor"]), number(d["range"], "range"),
-                          None if sigma is None else number(sigma, "sigma"), signal=_signal(d.get("signal")))
+                          None if sigma is None else number(sigma, "sigma"), robot=robot,
+                          signal=_signal(d.get("signal")))
+    if kind == "robot_range":
+        sigma = d.get("sigma")
+        return RobotRangeEvent(number(d["t"], "t"), _robot_id(d["robot"]), _robot_id(d["other"]),
+                               number(d["range"], "range"), None if sigma is None else number(sigma, "sigma"),
+                               signal=_signal(d.get("signal")))
     if kind == "odom":
         if "distance" in d:  # version 1: wheel odometry
             return OdometryEvent.unicycle(number(d["t"], "t"), number(d["distance"], "distance"),
-                                          number(d["dheading"], "dheading"))
+                                          number(d["dheading"], "dheading"), robot=robot)
         cov = d.get("cov")
         if cov is not None:
             cov = tuple(tuple(number(v, "cov") for v in row) for row in cov)
             if len(cov) != 3 or any(len(row) != 3 for row in cov):
                 raise ValueError("odometry cov must be 3x3")
         return OdometryEvent(number(d["t"], "t"), number(d["dx"], "dx"), number(d["dy"], "dy"),
-                             number(d["dtheta"], "dtheta"), cov)
+                             number(d["dtheta"], "dtheta"), cov, robot=robot)
     raise ValueError(f"unknown event type {kind!r}")
 
 
@@ -131,6 +194,12 @@ def _anchor_id(v) -> str:
     return str(v)
 
 
+def _robot_id(v) -> str:
+    if isinstance(v, bool) or not isinstance(v, (str, int)) or not str(v).strip():
+        raise ValueError(f"robot id must be a non-empty string, got {v!r}")
+    return str(v)
+
+
 def _dumps(obj) -> str:
     # allow_nan=False: a NaN in a log would not be JSON; the stream guard drops NaN anyway.
     return json.dumps(obj, allow_nan=False, separators=(",", ":"))
@@ -138,7 +207,8 @@ def _dumps(obj) -> str:
 
 def write_log(source: Source, out: TextIO, events: Iterable[Event] | None = None) -> int:
     """Write ``source`` (its metadata, then ``events`` or its own events) as a rosam log."""
-    out.write(_dumps({"format": FORMAT, "version": VERSION, "meta": meta_to_json(source.meta)}) + "\n")
+    version = MULTI_ROBOT_VERSION if names_robots(source.meta) else VERSION
+    out.write(_dumps({"format": FORMAT, "version": version, "meta": meta_to_json(source.meta)}) + "\n")
     n = 0
     for ev in (source if events is None else events):
         rec = event_to_json(ev)
@@ -161,10 +231,15 @@ class LogSource(Source):
         self.path = path
         self.shown = path  # the name in messages (a pipe is read from its temp copy)
         self._first_line = first_line
+        self._twice = sorted({r for r in meta.robots if meta.robots.count(r) > 1})
+        meta.robots = list(dict.fromkeys(meta.robots))
 
     def __iter__(self):
         # Each iteration re-reads the file; problems are counted once per iteration.
         self.problems.clear()
+        for r in self._twice:
+            self.problems.add("robot listed twice", f"{self.shown}:1: robot {r} is listed twice in the header; once kept")
+        named, unnamed = set(self.meta.robots), set()
         with open(self.path, "r", encoding="utf-8", errors="replace") as f:
             for lineno, line in enumerate(f, start=1):
                 if lineno < self._first_line or not line.strip():
@@ -176,7 +251,18 @@ class LogSource(Source):
                     what = "truncated last line" if truncated else "malformed line"
                     self.problems.add(what, f"{self.shown}:{lineno}: {what} skipped ({e})", fatal=not truncated)
                     continue
+                if named:
+                    self._note_unnamed(ev, named, unnamed, lineno)
                 yield ev
+
+    def _note_unnamed(self, ev: Event, named: set, unnamed: set, lineno: int) -> None:
+        """A robot the header does not list (one that joined late, or a typo): said once, its
+        events kept."""
+        for r in (ev.robot, ev.other) if isinstance(ev, RobotRangeEvent) else (ev.robot,):
+            if r is not None and r not in named and r not in unnamed:
+                unnamed.add(r)
+                self.problems.add("robot not in the header", f"{self.shown}:{lineno}: robot {r} is not among the "
+                                  f"header's robots ({', '.join(self.meta.robots)}); its events are kept")
 
 
 def read_header(path: Path) -> tuple[dict, int]:
