@@ -2,6 +2,7 @@
 scenario promises (noise level, NLOS rate, dropouts, rates)."""
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -10,7 +11,7 @@ import pytest
 
 from rosam.config import Config
 from rosam.core.errors import SourceError
-from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.events import OdometryEvent, RangeEvent, RobotRangeEvent, event_key
 from rosam.sources import open_source
 from rosam.sources.sim import SCENARIOS, list_scenarios, open_sim
 from rosam.sources.sim_config import SimConfig
@@ -43,14 +44,18 @@ def test_every_scenario_is_well_formed_and_time_ordered(name):
     assert all(a <= b for a, b in zip(ts, ts[1:]))
     assert ts[0] >= 0.0 and ts[-1] <= 30.0
     ids = set(src.meta.ground_truth.anchors)
+    robots = set(src.meta.robots) or {None}  # several robots: every event names one of them
     for e in events:
         assert math.isfinite(e.t)
-        if isinstance(e, RangeEvent):
+        if isinstance(e, RobotRangeEvent):
+            assert {e.robot, e.other} <= robots and e.robot != e.other and math.isfinite(e.range)
+        elif isinstance(e, RangeEvent):
             # noise may take a range next to an anchor below zero, as a device does (the stream
             # guard drops those); never by more than the noise's 6 sigma
             assert e.anchor in ids and math.isfinite(e.range) and e.range >= -6.0 * Config().sim.range_sigma
+            assert e.robot in robots
         else:
-            assert math.isfinite(e.distance) and math.isfinite(e.dheading)
+            assert math.isfinite(e.distance) and math.isfinite(e.dheading) and e.robot in robots
     if src.cfg.start_pose_known:
         assert src.meta.start_pose == tuple(src.meta.ground_truth.trajectory.poses[0])
     else:  # a scenario without one (sim:room) starts as a live run does
@@ -339,3 +344,93 @@ def test_a_rectangular_field_and_the_dwm1001_stand_in():
     a = list(open_sim("loop", {"duration_s": "5"}, Config()))
     b = list(open_sim("loop", {"duration_s": "5", "field_size_y": "20"}, Config()))
     assert a == b
+
+
+# -- several robots and tags (issue 23)
+
+def _keys(events):
+    return [event_key(e) for e in events]
+
+
+def test_multirobot_shape_per_robot_truth_and_starts():
+    src = open_source("sim:multirobot", Config())
+    evs = list(src)
+    meta, cfg = src.meta, src.cfg
+    assert meta.robots == ["A", "B", "C"] and set(meta.ground_truth.robots) == {"A", "B", "C"}
+    n_truth = int(cfg.duration_s * cfg.odom_rate) + 1
+    assert all(len(t) == n_truth for t in meta.ground_truth.robots.values())
+    assert meta.ground_truth.trajectory is meta.ground_truth.robots["A"]
+    # robot A's start is stated; the others must be placed from ranges
+    assert meta.start_poses == {"A": tuple(meta.ground_truth.robots["A"].poses[0])} == {"A": meta.start_pose}
+    starts = np.array([t.xy[0] for t in meta.ground_truth.robots.values()])
+    assert min(np.hypot(*(starts[i] - starts[j])) for i in range(3) for j in range(i)) > 1.0
+    for r in "ABC":
+        mine = [e for e in evs if not isinstance(e, RobotRangeEvent) and e.robot == r]
+        assert sum(isinstance(e, OdometryEvent) for e in mine) == n_truth
+        assert sum(isinstance(e, RangeEvent) for e in mine) == cfg.duration_s * cfg.range_rate * cfg.n_anchors
+    between = [e for e in evs if isinstance(e, RobotRangeEvent)]
+    pairs = {(e.robot, e.other) for e in between}
+    assert pairs == {("A", "B"), ("A", "C"), ("B", "C")}
+    # 2 Hz for each pair, less those beyond inter_robot_max_range (12 m)
+    assert 0.8 * 3 * 2.0 * 180 < len(between) < 3 * 2.0 * 180
+    gt = meta.ground_truth.robots
+    err = [e.range - np.hypot(*(gt[e.robot].positions_at([e.t])[0] - gt[e.other].positions_at([e.t])[0]))
+           for e in between]
+    assert np.std(err) == pytest.approx(cfg.range_sigma, rel=0.15) and abs(np.mean(err)) < 0.02
+    far = [np.hypot(*(gt["A"].positions_at([t])[0] - gt["B"].positions_at([t])[0])) for t in np.arange(0, 180, 0.5)]
+    assert max(far) > 12.0  # the limit bites: the missing ranges are the far ones
+
+
+def test_multirobot_is_seeded_and_robots_are_independent():
+    a, b = list(open_source("sim:multirobot?duration_s=20", Config())), list(open_source("sim:multirobot?duration_s=20", Config()))
+    assert _keys(a) == _keys(b)
+    other = list(open_source("sim:multirobot?duration_s=20&seed=1", Config()))
+    assert _keys(other) != _keys(a)
+    # robot A is the one-robot run of the seed; adding robots leaves robots A and B as they were
+    one = list(open_source("sim:default?duration_s=20", Config()))
+    two = list(open_source("sim:default?duration_s=20&n_robots=2", Config()))
+    three = list(open_source("sim:default?duration_s=20&n_robots=3&inter_robot_rate=1", Config()))
+    strip = lambda evs, r: [dataclasses.replace(e, robot=None) for e in evs  # noqa: E731
+                            if not isinstance(e, RobotRangeEvent) and e.robot == r]
+    assert _keys(strip(two, "A")) == _keys(one) and _keys(strip(three, "B")) == _keys(strip(two, "B"))
+
+
+@pytest.mark.parametrize("spec, robot", [("sim:multirobot?duration_s=30", "B"), ("sim:multirobot?duration_s=30", "A"),
+                                         ("sim:tags?duration_s=30", "D")])
+def test_robot_option_keeps_one_robot_as_a_one_robot_stream(spec, robot):
+    joint = open_source(spec, Config())
+    one = open_source(f"{spec}&robot={robot}", Config())
+    evs = list(one)
+    assert all(e.robot is None for e in evs) and not any(isinstance(e, RobotRangeEvent) for e in evs)
+    assert one.meta.robots == [] and one.meta.start_poses == {} and one.meta.ground_truth.robots == {}
+    assert one.meta.name == f"{spec}&robot={robot}"
+    mine = [dataclasses.replace(e, robot=None) for e in joint if not isinstance(e, RobotRangeEvent) and e.robot == robot]
+    assert _keys(evs) == _keys(mine)  # the very data the joint run has for that robot
+    truth = joint.meta.ground_truth.robots[robot]
+    assert np.array_equal(one.meta.ground_truth.trajectory.poses, truth.poses)
+    assert one.meta.start_pose == joint.meta.start_poses.get(robot)
+    assert [(k.id, k.x, k.y) for k in one.meta.known_anchors] == [(k.id, k.x, k.y) for k in joint.meta.known_anchors]
+
+
+def test_tags_are_ranges_only_against_known_anchors():
+    src = open_source("sim:tags", Config())
+    evs = list(src)
+    assert src.meta.robots == ["A", "B", "C", "D"] and all(isinstance(e, RangeEvent) for e in evs)
+    assert len(src.meta.known_anchors) == 4 and set(src.meta.start_poses) == {"A", "B", "C", "D"}
+    for r, traj in src.meta.ground_truth.robots.items():
+        rs = [e for e in evs if e.robot == r]
+        assert len(rs) == 116 * 10 * 4
+        assert src.meta.start_poses[r] == tuple(traj.poses[0])
+        assert (traj.xy >= -1e-9).all() and (traj.xy <= [12 + 1e-9, 9 + 1e-9]).all()  # inside the room
+    assert _keys(evs) == _keys(open_source("sim:tags", Config()))
+    assert len(list(open_source("sim:tags?n_tags=2&duration_s=10", Config()))) == 2 * 10 * 10 * 4
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"n_robots": "0"}, "n_robots"), ({"n_tags": "x"}, "n_tags"), ({"n_robots": "101"}, "n_robots"),
+    ({"inter_robot_rate": "-1"}, "inter_robot_rate"), ({"inter_robot_max_range": "nan"}, "inter_robot_max_range"),
+    ({"robot": "Z"}, "no such robot"), ({"n_robot": "2"}, "unknown sim option"),
+    ({"duration_s": "1e6", "n_robots": "20"}, "max_events")])
+def test_multi_robot_options_are_checked(options, message):
+    with pytest.raises(SourceError, match=message):
+        open_sim("multirobot", options, Config())

@@ -17,105 +17,31 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from typing import Iterator
 
 import numpy as np
 
-from rosam.core.errors import SourceError
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.source import GroundTruth, KnownAnchor, Source, SourceMeta
 from rosam.core.trajectory import Trajectory, wrap_angle
 
-from .sim_config import LAYOUTS, SimConfig, knob_problem
-from .sim_paths import FAMILIES, LoopPath, build_path, control_polygon
+from .sim_config import SimConfig, apply_options, settings_for, validate  # noqa: F401 (re-exported)
+from .sim_paths import LoopPath, build_path, control_polygon, place_polygon
 from .sim_scenarios import SCENARIOS, list_scenarios  # noqa: F401 (re-exported)
 
 CHUNK_S = 60.0  # simulated seconds generated per numpy batch, at most
 CHUNK_EVENTS = 100_000  # ... and about this many events per batch (many anchors, high rates)
 
-# ---------------------------------------------------------------- settings
-
-
-def _parse_value(key: str, tp, text: str):
-    try:
-        if tp is bool:
-            low = text.strip().lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError
-        if tp is int:
-            return int(text)
-        if tp is float:
-            return float(text)
-        return str(text)
-    except ValueError:
-        kind = {bool: "true or false", int: "an integer", float: "a number"}.get(tp, "a string")
-        raise SourceError(f"sim option '{key}' must be {kind}, got '{text}'") from None
-
-
-def apply_options(cfg: SimConfig, options: dict[str, str]) -> SimConfig:
-    """``?key=value`` pairs parsed to each field's type; unknown keys are a SourceError."""
-    hints = typing.get_type_hints(SimConfig)
-    names = [f.name for f in dataclasses.fields(SimConfig) if f.name != "scenario"]
-    changes = {}
-    for key, text in options.items():
-        if key not in names:
-            hint = " (choose the scenario as sim:NAME)" if key == "scenario" else ""
-            raise SourceError(f"unknown sim option '{key}'{hint}; known: {', '.join(names)}")
-        changes[key] = _parse_value(key, hints[key], text)
-    return dataclasses.replace(cfg, **changes)
-
-
-def validate(cfg: SimConfig) -> None:
-    def need(ok: bool, message: str) -> None:
-        if not ok:
-            raise SourceError(f"bad sim settings: {message}")
-
-    need(cfg.layout in LAYOUTS, f"layout must be one of {', '.join(LAYOUTS)}, got '{cfg.layout}'")
-    need(cfg.trajectory in FAMILIES, f"trajectory must be one of {', '.join(FAMILIES)}, got '{cfg.trajectory}'")
-    problem = knob_problem(cfg)  # each value's own range (sim_config); the rest: how they combine
-    need(problem is None, problem or "")
-    need(cfg.n_anchors >= 1, "n_anchors must be at least 1")
-    need(cfg.field_size > 0 and cfg.margin >= 0, "field_size must be > 0 and margin >= 0")
-    need(cfg.duration_s > 0, "duration_s must be > 0")
-    n_events = cfg.duration_s * (cfg.odom_rate + cfg.n_anchors * cfg.range_rate)
-    need(n_events <= cfg.max_events, f"duration_s = {cfg.duration_s:g} makes {n_events:.3g} events "
-         f"(odometry at {cfg.odom_rate:g} Hz, {cfg.n_anchors} anchor(s) at {cfg.range_rate:g} Hz), over "
-         f"max_events = {cfg.max_events:g} (about 100 bytes each in memory)")
-    need(cfg.speed > 0 and cfg.max_turn_rate > 0, "speed and max_turn_rate must be > 0")
-    need(cfg.odom_rate > 0 and cfg.range_rate > 0, "odom_rate and range_rate must be > 0")
-    need(min(cfg.odom_dist_noise, cfg.odom_dist_floor, cfg.odom_heading_noise,
-             cfg.odom_heading_per_m, cfg.odom_heading_floor, cfg.range_sigma,
-             cfg.time_jitter_s, cfg.known_sigma, cfg.burst_rate, cfg.max_range) >= 0,
-         "noise levels, rates and max_range must be >= 0")
-    need(0 <= cfg.nlos_rate <= 1 and 0 <= cfg.dropout <= 1, "nlos_rate and dropout must be in [0, 1]")
-    need(0 <= cfg.nlos_min <= cfg.nlos_max, "need 0 <= nlos_min <= nlos_max")
-    need(cfg.burst_s > 0, "burst_s must be > 0")
-    need(cfg.range_scale > 0 and cfg.odom_scale > 0, "range_scale and odom_scale must be > 0")
-    need(abs(cfg.lateral_slip) <= 2.0, "lateral_slip must be in [-2, 2] (a fraction of the forward speed)")
-    need(not (cfg.holonomic and cfg.lateral_slip), "lateral_slip has no meaning on a holonomic platform")
-
-
-def settings_for(arg: str | None, options: dict[str, str], base: SimConfig) -> tuple[str, SimConfig]:
-    name = arg or base.scenario or "default"
-    if name not in SCENARIOS:
-        raise SourceError(f"unknown sim scenario '{name}'; known: {', '.join(SCENARIOS)}")
-    try:
-        cfg = dataclasses.replace(base, scenario=name, **SCENARIOS[name][1])
-    except TypeError as e:  # a scenario naming a field that does not exist: a bug here
-        raise SourceError(f"sim scenario '{name}' is broken: {e}") from None
-    cfg = apply_options(cfg, options)
-    validate(cfg)
-    return name, cfg
-
-
 # ---------------------------------------------------------------- world
 
 
-def _streams(seed: int) -> dict[str, np.random.Generator]:
+def robot_entropy(seed: int, robot: int):
+    """The entropy of robot ``robot``'s randomness among several: robot 0 draws what a one-robot
+    run of the seed draws; each other robot its own streams, independent of how many there are."""
+    return seed if robot == 0 else [seed, 0x726F626F, robot]  # 'robo'
+
+
+def _streams(seed) -> dict[str, np.random.Generator]:
     """One independent generator per kind of randomness (numpy SeedSequence spawning)."""
     kinds = ("layout", "path", "known", "odometry", "ranges", "bursts", "tails")  # append only: a
     # child's draws depend on its index alone, so a new kind leaves every older stream as it was
@@ -149,25 +75,30 @@ def anchor_layout(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
 
 
 class SimSource(Source):
-    def __init__(self, name: str, cfg: SimConfig, options: dict[str, str]):
-        self.cfg = cfg
-        rngs = _streams(cfg.seed)
-        self.anchors = anchor_layout(cfg, rngs["layout"])
+    """One simulated robot. ``robot`` (sim_multi): its index among several, whose anchors and
+    anchor knowledge it shares with robot 0 while its path and noise are its own, and ``tag`` the
+    id its events name (None: a one-robot stream)."""
+
+    def __init__(self, name: str, cfg: SimConfig, options: dict[str, str], robot: int = 0, tag: str | None = None):
+        self.cfg, self.tag = cfg, tag
+        self._entropy = robot_entropy(cfg.seed, robot)
+        world, rngs = _streams(cfg.seed), _streams(self._entropy)
+        self.anchors = anchor_layout(cfg, world["layout"])
         self.anchor_ids = [str(i) for i in range(cfg.n_anchors)]
         poly = control_polygon(cfg.trajectory, cfg.field_size, cfg.margin, cfg.lanes, cfg.waypoints,
                                rngs["path"], field_y(cfg))
-        self.path = self._timed_path(poly, cfg)
+        self.path = self._timed_path(place_polygon(poly, robot, cfg.field_size, field_y(cfg)), cfg)
         n_odom = int(math.floor(cfg.duration_s * cfg.odom_rate + 1e-9)) + 1
         self._odom_t = np.arange(n_odom) / cfg.odom_rate
         poses = self._body_poses(self._odom_t)
         poses[:, 2] = wrap_angle(poses[:, 2])
-        truth = Trajectory(self._odom_t, poses)
+        self.truth = truth = Trajectory(self._odom_t, poses)
         spec = f"sim:{name}" + ("?" + "&".join(f"{k}={v}" for k, v in sorted(options.items())) if options else "")
         meta = SourceMeta(
             name=spec,
             finite=True,
             start_pose=self._stated_start(cfg, truth.poses[0]) if cfg.start_pose_known else None,
-            known_anchors=self._known(cfg, rngs["known"]),
+            known_anchors=self._known(cfg, world["known"]),
             ground_truth=GroundTruth(
                 trajectory=truth,
                 anchors={i: (float(x), float(y)) for i, (x, y) in zip(self.anchor_ids, self.anchors)},
@@ -224,7 +155,7 @@ class SimSource(Source):
 
     def _generate(self) -> Iterator[Event]:
         cfg = self.cfg
-        rngs = _streams(cfg.seed)  # fresh every iteration: replay is exact
+        rngs = _streams(self._entropy)  # fresh every iteration: replay is exact
         hold = 4.0 * cfg.time_jitter_s  # a later chunk can put a stamp this far back
         blocked_until = np.full(cfg.n_anchors, -np.inf)
         carry = _Batch.empty()
@@ -239,7 +170,7 @@ class SimSource(Source):
             batch = _Batch.concat(parts).sorted()
             ready, carry = (batch, _Batch.empty()) if last else batch.split(t1 - hold)
             yield from ready.events(self.anchor_ids, self._lateral, cfg.stated_sigma or None,
-                                    cfg.odom_states_cov)
+                                    cfg.odom_states_cov, self.tag)
 
     def _odometry(self, t0: float, t1: float, last: bool, rng: np.random.Generator) -> "_Batch":
         cfg = self.cfg
@@ -371,13 +302,13 @@ class _Batch:
         return self._take(slice(0, cut)), self._take(slice(cut, None))
 
     def events(self, ids: list[str], lateral: bool = False, stated_sigma: float | None = None,
-               states_cov: bool = False) -> Iterator[Event]:
+               states_cov: bool = False, robot: str | None = None) -> Iterator[Event]:
         for t, kind, j, a, b, c, sd, sh in zip(*(getattr(self, f).tolist() for f in self.FIELDS)):
             if kind:
-                yield RangeEvent(t, ids[j], a, stated_sigma)
+                yield RangeEvent(t, ids[j], a, stated_sigma, robot)
                 continue
             # a differential drive's is a unicycle step; a sliding body's the full increment
-            ev = OdometryEvent(t, a, c, b) if lateral else OdometryEvent.unicycle(t, a, b)
+            ev = OdometryEvent(t, a, c, b, robot=robot) if lateral else OdometryEvent.unicycle(t, a, b, robot)
             yield dataclasses.replace(ev, cov=_odometry_cov(a, b, sd, sh, lateral)) if states_cov else ev
 
 
@@ -398,5 +329,9 @@ def _odometry_cov(a: float, b: float, sd: float, sh: float, lateral: bool) -> tu
 
 def open_sim(arg: str | None, options: dict[str, str], config) -> Source:
     base = getattr(config, "sim", None) or SimConfig()
-    name, cfg = settings_for(arg, options, base)
+    robot = options.get("robot")  # not a setting: which robot of several to keep (sim_multi)
+    name, cfg = settings_for(arg, {k: v for k, v in options.items() if k != "robot"}, base)
+    if cfg.n_robots > 1 or robot is not None:
+        from .sim_multi import open_multi
+        return open_multi(name, cfg, options, robot)
     return SimSource(name, cfg, options)

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass
 
+from rosam.core.errors import SourceError
 from rosam.core.knob import check_value, knob
+from rosam.sources.sim_paths import FAMILIES
 from rosam.sources.sim_scenarios import SCENARIOS
 
 LAYOUTS = ("square", "grid", "random")
@@ -95,8 +98,24 @@ class SimConfig:
     start_shift_error: float = knob(0.0, lo=-1e6, hi=1e6, why="the stated start position is the true "
                                     "one moved this far along x (m)")
 
+    # several robots (or tags) in one field, sharing the anchors (sim_multi): robot 0 is the
+    # robot described above; each other one has its own path (a transposed, turned, shrunk copy
+    # started elsewhere on it), its own noise, and ranges between every pair
+    n_robots: int = knob(1, lo=1, hi=100, why=(
+        "robots (or tags) in the field; more than 1: events name their robot (A, B, C, ...), ground "
+        "truth per robot. Option n_tags is the same: a tag is a robot without odometry"))
+    inter_robot_rate: float = knob(0.0, lo=0.0, hi=100.0, why=(
+        "ranges between each pair of robots (Hz per pair; 0: none), with the anchors' range noise, "
+        "scale, offset, NLOS and dropouts"))
+    inter_robot_max_range: float = knob(0.0, lo=0.0, hi=1e5, why=(
+        "m; robots farther apart than this give no range to each other (0: no limit)"))
+    all_starts_known: bool = knob(False, why=(
+        "every robot's start pose is stated, not only the first robot's (start_pose_known); off, the "
+        "others start unknown and must be placed from ranges"))
+
     max_events: int = knob(10_000_000, lo=1, hi=10**9, why=(
-        "duration_s x (odom_rate + n_anchors x range_rate) above this is refused before anything "
+        "duration_s x (odom_rate + n_anchors x range_rate) x n_robots (+ the ranges between robots) above "
+        "this is refused before anything "
         "is allocated: a run keeps about 100 bytes per event (truth, online poses, ranges for the "
         "metrics), so 1e7 events is about 1 GB; duration_s = 1e7 died of MemoryError"))
 
@@ -112,3 +131,88 @@ def knob_problem(cfg: SimConfig) -> str | None:
         if problem:
             return problem.replace(f"config key '{f.name}'", f"sim option '{f.name}' (or [sim] {f.name})")
     return None
+
+
+# ---------------------------------------------------------------- options and checks
+
+
+def _parse_value(key: str, tp, text: str):
+    try:
+        if tp is bool:
+            low = text.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if tp is int:
+            return int(text)
+        if tp is float:
+            return float(text)
+        return str(text)
+    except ValueError:
+        kind = {bool: "true or false", int: "an integer", float: "a number"}.get(tp, "a string")
+        raise SourceError(f"sim option '{key}' must be {kind}, got '{text}'") from None
+
+
+ALIASES = {"n_tags": "n_robots"}  # the field's words for a setting: tags are robots without odometry
+
+
+def apply_options(cfg: SimConfig, options: dict[str, str]) -> SimConfig:
+    """``?key=value`` pairs parsed to each field's type; unknown keys are a SourceError."""
+    hints = typing.get_type_hints(SimConfig)
+    names = [f.name for f in dataclasses.fields(SimConfig) if f.name != "scenario"]
+    changes = {}
+    for given, text in options.items():
+        key = ALIASES.get(given, given)
+        if key not in names:
+            hint = " (choose the scenario as sim:NAME)" if key == "scenario" else ""
+            raise SourceError(f"unknown sim option '{key}'{hint}; known: {', '.join(names + list(ALIASES))}, robot")
+        changes[key] = _parse_value(given, hints[key], text)
+    return dataclasses.replace(cfg, **changes)
+
+
+def validate(cfg: SimConfig) -> None:
+    def need(ok: bool, message: str) -> None:
+        if not ok:
+            raise SourceError(f"bad sim settings: {message}")
+
+    need(cfg.layout in LAYOUTS, f"layout must be one of {', '.join(LAYOUTS)}, got '{cfg.layout}'")
+    need(cfg.trajectory in FAMILIES, f"trajectory must be one of {', '.join(FAMILIES)}, got '{cfg.trajectory}'")
+    problem = knob_problem(cfg)  # each value's own range (sim_config); the rest: how they combine
+    need(problem is None, problem or "")
+    need(cfg.n_anchors >= 1, "n_anchors must be at least 1")
+    need(cfg.field_size > 0 and cfg.margin >= 0, "field_size must be > 0 and margin >= 0")
+    need(cfg.duration_s > 0, "duration_s must be > 0")
+    pairs = cfg.n_robots * (cfg.n_robots - 1) // 2
+    n_events = cfg.duration_s * (cfg.n_robots * (cfg.odom_rate + cfg.n_anchors * cfg.range_rate)
+                                 + pairs * cfg.inter_robot_rate)
+    robots = f" for each of {cfg.n_robots} robots" if cfg.n_robots > 1 else ""
+    need(n_events <= cfg.max_events, f"duration_s = {cfg.duration_s:g} makes {n_events:.3g} events "
+         f"(odometry at {cfg.odom_rate:g} Hz, {cfg.n_anchors} anchor(s) at {cfg.range_rate:g} Hz{robots}), over "
+         f"max_events = {cfg.max_events:g} (about 100 bytes each in memory)")
+    need(cfg.speed > 0 and cfg.max_turn_rate > 0, "speed and max_turn_rate must be > 0")
+    need(cfg.odom_rate > 0 and cfg.range_rate > 0, "odom_rate and range_rate must be > 0")
+    need(min(cfg.odom_dist_noise, cfg.odom_dist_floor, cfg.odom_heading_noise,
+             cfg.odom_heading_per_m, cfg.odom_heading_floor, cfg.range_sigma,
+             cfg.time_jitter_s, cfg.known_sigma, cfg.burst_rate, cfg.max_range) >= 0,
+         "noise levels, rates and max_range must be >= 0")
+    need(0 <= cfg.nlos_rate <= 1 and 0 <= cfg.dropout <= 1, "nlos_rate and dropout must be in [0, 1]")
+    need(0 <= cfg.nlos_min <= cfg.nlos_max, "need 0 <= nlos_min <= nlos_max")
+    need(cfg.burst_s > 0, "burst_s must be > 0")
+    need(cfg.range_scale > 0 and cfg.odom_scale > 0, "range_scale and odom_scale must be > 0")
+    need(abs(cfg.lateral_slip) <= 2.0, "lateral_slip must be in [-2, 2] (a fraction of the forward speed)")
+    need(not (cfg.holonomic and cfg.lateral_slip), "lateral_slip has no meaning on a holonomic platform")
+
+
+def settings_for(arg: str | None, options: dict[str, str], base: SimConfig) -> tuple[str, SimConfig]:
+    name = arg or base.scenario or "default"
+    if name not in SCENARIOS:
+        raise SourceError(f"unknown sim scenario '{name}'; known: {', '.join(SCENARIOS)}")
+    try:
+        cfg = dataclasses.replace(base, scenario=name, **SCENARIOS[name][1])
+    except TypeError as e:  # a scenario naming a field that does not exist: a bug here
+        raise SourceError(f"sim scenario '{name}' is broken: {e}") from None
+    cfg = apply_options(cfg, options)
+    validate(cfg)
+    return name, cfg

@@ -174,3 +174,25 @@ def build_path(polygon: np.ndarray, speed: float, max_turn_rate: float) -> LoopP
     v = np.minimum(speed, max_turn_rate / np.maximum(curvature, 1e-9))
     lap_t = np.concatenate([[0.0], np.cumsum(ds / v)])
     return LoopPath(s=s, x=xy[:, 0], y=xy[:, 1], heading=head, lap_t=lap_t)
+
+
+GOLDEN = 0.6180339887498949  # phase steps that never bring two robots back to one start
+
+
+def place_polygon(polygon: np.ndarray, index: int, fx: float, fy: float) -> np.ndarray:
+    """Robot ``index``'s own version of a closed path in a field [0, fx] x [0, fy] shared by
+    several robots (robot 0 keeps it as it is): transposed (odd robots, scaled to the field's
+    aspect), turned half round the centre (robots 2, 3, 6, 7, ...), shrunk towards the centre by
+    up to 20 %, and started part of the way round, so robots share the field and the anchors but
+    not a path or a start."""
+    if index == 0:
+        return polygon
+    frac = (index * GOLDEN) % 1.0
+    c = np.array([fx / 2.0, fy / 2.0])
+    p = polygon - c
+    if index % 2:
+        p = p[:, ::-1] * np.array([fx / fy, fy / fx])
+    if (index // 2) % 2:
+        p = -p
+    p = c + (1.0 - 0.2 * frac) * p
+    return np.roll(p, -int(round(frac * len(p))), axis=0)

@@ -94,6 +94,21 @@ SCENARIOS: dict[str, tuple[str, dict]] = {
                  "duration_s": 180.0, "range_sigma": 0.1, "odom_dist_noise": 0.0025,
                  "odom_dist_floor": 0.0001, "odom_heading_noise": 0.0025, "odom_heading_per_m": 0.001,
                  "odom_heading_floor": 0.0001, "odom_states_cov": True}),
+    # Several robots and tags (issue 23). Robot A starts where its start pose says; the others'
+    # starts are not stated, so an estimator places them from ranges to the anchors and to A.
+    "multirobot": ("3 robots, each on its own S-shaped figure-eight (one transposed, one turned, shrunk, started "
+                   "elsewhere) over 4 unknown anchors on a 10 m square, 0.5 m/s, 180 s, 10 Hz wheel odometry, "
+                   "5 Hz ranges per anchor, 2 Hz ranges between each pair of robots up to 12 m, 0.08 m noise; "
+                   "robot A's start pose stated, the others' not",
+                   {"n_robots": 3, "field_size": 10.0, "margin": 1.0, "speed": 0.5, "duration_s": 180.0,
+                    "range_rate": 5.0, "inter_robot_rate": 2.0, "inter_robot_max_range": 12.0}),
+    # Tags tracked against one set of anchors (industrial UWB): sim:dwm1001 with four tags.
+    "tags": ("4 tags walked at 0.8 m/s on figure-eights (each its own copy, started elsewhere) in a 12 x 9 m room, "
+             "ranges only, no odometry, 4 anchors in the corners known to 0.05 m, 10 Hz rounds per tag, 0.08 m "
+             "noise, 116 s, each tag's start stated",
+             {"n_robots": 4, "odometry": False, "known_anchors": True, "known_sigma": 0.05, "field_size": 12.0,
+              "field_size_y": 9.0, "margin": 0.0, "speed": 0.8, "duration_s": 116.0, "range_rate": 10.0,
+              "range_sigma": 0.08, "all_starts_known": True}),
     "pessimistic": ("default with a pessimistic statement: ranges of 0.05 m noise stating 0.5 m",
                     {"range_sigma": 0.05, "stated_sigma": 0.5}),
 }
