@@ -181,18 +181,20 @@ def _cora(tmp_path):
     return f"pyfg:{p}"
 
 
-def test_log_v3_round_trip_of_several_robots_through_rosam_export(tmp_path):
+@pytest.mark.parametrize("kind", ["pyfg", "sim"])
+def test_log_v3_round_trip_of_several_robots_through_rosam_export(tmp_path, kind):
     from rosam.cli import main as cli_main
-    spec = _cora(tmp_path)
+    spec = _cora(tmp_path) if kind == "pyfg" else "sim:multirobot?duration_s=20"
     src = open_source(spec, load_config())
     out = tmp_path / "multi.jsonl"
     assert cli_main(["export", spec, "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
     header = json.loads(lines[0])
-    assert header["version"] == 3 and header["meta"]["robots"] == ["A", "B"]
+    assert header["version"] == 3 and header["meta"]["robots"] == src.meta.robots
     assert {json.loads(line)["type"] for line in lines[1:]} == {"odom", "range", "robot_range"}
     back = open_source(f"log:{out}", load_config())
-    assert list(back) == list(src) and not back.problems
+    # what export wrote: the stream guard's events (it drops a range that noise took below zero)
+    assert list(back) == list(checked_events(src, Problems(), load_config().input)) and not back.problems
     m0, m1 = src.meta, back.meta
     assert m1.robots == m0.robots and m1.start_poses == m0.start_poses and m1.start_pose == m0.start_pose
     for r, traj in m0.ground_truth.robots.items():
