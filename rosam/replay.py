@@ -74,13 +74,19 @@ def _say(prefix: str):
 
 
 class DeviceFileSource(Source):
-    """A finite source of device bytes decoded by ``StreamDecoder``; subclasses give the chunks."""
+    """A finite source of device bytes decoded by ``StreamDecoder``; subclasses give the chunks.
+    ``every_tag``: every tag's ranges, each naming its tag, unless ``live.tag`` picks one."""
+
+    every_tag = False
 
     def __init__(self, path: Path, meta: SourceMeta, device_format: str, live: LiveConfig,
                  file_anchors: list[KnownAnchor] = ()):
         super().__init__(meta)
         self.path, self.device_format, self.live = path, device_format, live
         self.file_anchors = list(file_anchors)
+
+    def decoder(self, problems: Problems, notice=None) -> StreamDecoder:
+        return StreamDecoder(self.device_format, self.live, self.file_anchors, problems, notice, self.every_tag)
 
     def chunks(self, problems: Problems):
         """(t, port, bytes) chunks, or (t, port, None) for "reopened" markers, or None for a
@@ -101,15 +107,14 @@ class DeviceFileSource(Source):
 
     def scan(self, notice=None):
         """One quiet pass: the anchors known when the first range came, and the decoder."""
-        dec = StreamDecoder(self.device_format, self.live, self.file_anchors, Problems(), notice)
+        dec = self.decoder(Problems(), notice)
         for _ev in self._events(dec, Problems()):
             pass
         return dec
 
     def __iter__(self):
         self.problems = Problems()
-        dec = StreamDecoder(self.device_format, self.live, self.file_anchors, self.problems)
-        return self._events(dec, self.problems)
+        return self._events(self.decoder(self.problems), self.problems)
 
 
 class RecordingSource(DeviceFileSource):
@@ -154,7 +159,11 @@ def open_recording(path, header: dict, config) -> Source:
 
 
 class CaptureSource(DeviceFileSource):
-    """A raw byte capture: the k-th record that carried ranges is stamped k / rate."""
+    """A raw byte capture: the k-th record that carried ranges is stamped k / rate. Every tag's
+    ranges, each naming its tag (``?tag=ID``: that tag's alone); a capture of several tags says
+    so in ``meta.robots``."""
+
+    every_tag = True
 
     def pieces(self) -> list[bytes]:
         data = self.data
@@ -222,6 +231,9 @@ def open_capture(arg, options, config) -> Source:
     for msg in notes:
         say(msg)
     src.meta.known_anchors = dec.anchors_at_start or []
+    if dec.tags.every and len(dec.tags.seen) > 1:  # several tags kept: a multi-robot source (one tag stays a one-robot one)
+        src.meta.robots = list(dec.tags.seen)
+        say(f"{len(dec.tags.seen)} tags: {', '.join(dec.tags.seen)} (?tag=ID keeps one)")
     return src
 
 

@@ -383,3 +383,25 @@ def test_tag_height_estimated_on_a_simulated_walk_without_pos():
     assert len(got) == len(sent) and not p.problems  # none dropped, none left unprojected
     err = [g.range - s for g, s in zip(got, sent) if s > 2.0]
     assert abs(sum(err) / len(err)) < 0.02
+
+
+def test_a_capture_keeps_every_tag_and_names_them(tmp_path):
+    """Several tags in one capture (issue 23): every tag's ranges, each naming its tag, and the
+    capture says which tags it holds; ?tag=ID keeps one, as before."""
+    from rosam.config import load_config
+    from rosam.replay import open_capture
+    cap = tmp_path / "anchor.bin"
+    cap.write_bytes(frames()["Anchor_Frame0"])
+    src = open_capture(str(cap), {}, load_config())
+    evs = list(src)
+    by_tag = {t: [(e.anchor, e.range) for e in evs if e.robot == t] for t in src.meta.robots}
+    assert sorted(src.meta.robots) == ["0", "2"] and len(evs) == 8 and not src.problems
+    assert [a for a, _ in by_tag["2"]] == ["0", "1", "2", "3"]
+    assert [d for _, d in by_tag["2"]] == pytest.approx([3.18, 2.98, 5.3, 5.31])
+    one = open_capture(str(cap), {"tag": "2"}, load_config())
+    assert [(e.anchor, e.range, e.robot) for e in one] == [(a, d, "2") for a, d in by_tag["2"]]
+    assert one.meta.robots == [] and one.problems.counts["ranges from another tag"] == 4
+    r = _export(cap, tmp_path / "log.jsonl")  # a capture of several tags is a log of several robots
+    assert r.returncode == 0, r.stderr
+    lines = (tmp_path / "log.jsonl").read_text().splitlines()
+    assert json.loads(lines[0])["version"] == 3 and {json.loads(x)["robot"] for x in lines[1:]} == {"0", "2"}

@@ -8,7 +8,7 @@ them in the same line as the ranges); later announcements are counted, not used.
 
 Two things no estimator should have to know are settled here. Tags: a stream can carry several
 tags' ranges; one tag is kept (``live.tag``, else the first seen) and the others' ranges are
-counted. Silence: a UWB stream that gives no range for ``live.silent_bytes`` is reported while
+counted, or, for a reader that asks (``every_tag``: a capture), every tag is kept. Silence: a UWB stream that gives no range for ``live.silent_bytes`` is reported while
 it happens, with the format tried and a sample of what arrived (no silent zeros).
 """
 from __future__ import annotations
@@ -24,15 +24,24 @@ UWB, ODOM = "uwb", "odom"
 
 
 class TagFilter:
-    def __init__(self, wanted: str | None, problems: Problems, notice):
+    """One tag's ranges (``wanted``, else the first seen), or with ``every`` and no tag wanted,
+    every tag's; ``seen`` the tags met, in order."""
+
+    def __init__(self, wanted: str | None, problems: Problems, notice, every: bool = False):
         self.chosen = wanted
+        self.every = every and wanted is None
         self.problems, self.notice = problems, notice
         self.others: Counter[str] = Counter()
+        self.seen: dict[str, None] = {}
 
     def keep(self, events: list[Event]) -> list[Event]:
         out = []
         for e in events:
             if isinstance(e, RangeEvent) and e.robot is not None:
+                self.seen.setdefault(e.robot)
+                if self.every:
+                    out.append(e)
+                    continue
                 if self.chosen is None:
                     self.chosen = e.robot
                     self.notice(f"following tag {e.robot}, the first seen (--tag ID, or ?tag=ID on a capture, picks another)")
@@ -73,15 +82,18 @@ class SilenceWatch:
 
 
 class StreamDecoder:
+    """``every_tag``: keep every tag's ranges when ``config.tag`` names none (a capture read as a
+    multi-tag source), rather than the first tag's."""
+
     def __init__(self, device_format: str, config: LiveConfig, file_anchors: list[KnownAnchor] = (),
-                 problems: Problems | None = None, notice=None):
+                 problems: Problems | None = None, notice=None, every_tag: bool = False):
         self.problems = problems if problems is not None else Problems()
         self.notice = notice or (lambda msg: None)
         uwb = make_parser(device_format, config, self.problems, self.notice)
         self.parsers = {UWB: uwb, ODOM: make_odometry_parser(config, self.problems)}
         self.file_anchors = list(file_anchors)
         self.anchors_at_start: list[KnownAnchor] | None = None
-        self.tags = TagFilter(config.tag, self.problems, self.notice)
+        self.tags = TagFilter(config.tag, self.problems, self.notice, every_tag)
         self.silence = SilenceWatch(config.silent_bytes, self.format_name, self.notice)
         self._late: set[str] = set()
 
