@@ -156,3 +156,63 @@ def test_twist_only_publisher_is_integrated_with_lateral_velocity(tmp_path):
     assert all(e.dx == 0.0 and e.dy == 0.0 for e in forced)
     with pytest.raises(SourceError, match="odom_from"):
         open_source(f"bag:{path}?odom_from=wheels", load_config())
+
+
+def _two_robot_bag(path):
+    """Robots r1 and r2 on /{robot}/odom, each ranging anchor 0 on /uwb/{robot}/0/range, r1 ranging r2
+    on /uwb/r1/r2/range, their truth on /vicon/{robot}; a tag t3 without odometry ranging anchor 0."""
+    from rosbags.rosbag2 import Writer
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    t = np.arange(0.0, 3.0, 0.1)
+    tracks = {"r1": (t, 0 * t, 0 * t), "r2": (t, 0 * t + 4.0, 0 * t)}  # both drive along x at 1 m/s
+    with Writer(path, version=8) as w:
+        c = {}
+        for topic, kind in [("/r1/odom", "nav_msgs/msg/Odometry"), ("/r2/odom", "nav_msgs/msg/Odometry"),
+                            ("/vicon/r1", "nav_msgs/msg/Odometry"), ("/vicon/r2", "nav_msgs/msg/Odometry"),
+                            ("/uwb/r1/0/range", "sensor_msgs/msg/Range"), ("/uwb/r2/0/range", "sensor_msgs/msg/Range"),
+                            ("/uwb/r1/r2/range", "sensor_msgs/msg/Range"), ("/uwb/t3/0/range", "sensor_msgs/msg/Range")]:
+            c[topic] = w.add_connection(topic, kind, typestore=ts)
+        for i, ti in enumerate(t):
+            for r, (x, y, yaw) in tracks.items():
+                msg = ts.serialize_cdr(_odometry(ts, ti, x[i], y[i], yaw[i]), "nav_msgs/msg/Odometry")
+                w.write(c[f"/{r}/odom"], int(ti * 1e9), msg)
+                w.write(c[f"/vicon/{r}"], int(ti * 1e9), msg)
+                rng = _range(ts, ti + 0.05, "0", math.hypot(x[i], y[i]))
+                w.write(c[f"/uwb/{r}/0/range"], int((ti + 0.05) * 1e9), ts.serialize_cdr(rng, "sensor_msgs/msg/Range"))
+            rr = _range(ts, ti + 0.07, "r2", 4.0)
+            w.write(c["/uwb/r1/r2/range"], int((ti + 0.07) * 1e9), ts.serialize_cdr(rr, "sensor_msgs/msg/Range"))
+            tag = _range(ts, ti + 0.08, "0", 2.0)
+            w.write(c["/uwb/t3/0/range"], int((ti + 0.08) * 1e9), ts.serialize_cdr(tag, "sensor_msgs/msg/Range"))
+
+
+def test_a_bag_of_several_robots_names_them_and_their_ranges_to_each_other(tmp_path):
+    from rosam.core.events import RobotRangeEvent
+    path = tmp_path / "two"
+    _two_robot_bag(path)
+    src = open_source(f"bag:{path}?ranges=/uwb/{{robot}}/{{anchor}}/range&odom=/{{robot}}/odom&gt=/vicon/*",
+                      load_config())
+    evs = list(src)
+    assert not src.problems and src.meta.robots == ["r1", "r2", "t3"]
+    assert all(a.t <= b.t for a, b in zip(evs, evs[1:]))
+    between = [e for e in evs if isinstance(e, RobotRangeEvent)]
+    assert len(between) == 30 and {(e.robot, e.other, e.range) for e in between} == {("r1", "r2", 4.0)}
+    odo = [e for e in evs if isinstance(e, OdometryEvent)]
+    assert [sum(e.robot == r for e in odo) for r in ("r1", "r2")] == [29, 29]
+    assert sum(e.distance for e in odo if e.robot == "r2") == pytest.approx(2.9)
+    ranges = [e for e in evs if isinstance(e, RangeEvent)]
+    assert {e.anchor for e in ranges} == {"0"} and [sum(e.robot == r for e in ranges) for r in ("r1", "r2", "t3")] == [30] * 3
+    gt = src.meta.ground_truth
+    assert set(gt.robots) == {"r1", "r2"} and gt.robots["r2"].poses[0][1] == 4.0 and gt.trajectory is gt.robots["r1"]
+    # one robot's topics only: a one-robot stream, as before (its ranges name it, as the pattern does)
+    one = open_source(f"bag:{path}?ranges=/uwb/r2/{{anchor}}/range&odom=/r2/odom&gt=/vicon/r2", load_config())
+    evs1 = list(one)
+    assert one.meta.robots == [] and not one.meta.ground_truth.robots
+    assert len(evs1) == 59 and all(getattr(e, "robot", None) is None for e in evs1 if isinstance(e, OdometryEvent))
+    # the robots= option names a robot without odometry: the tag's ranges stay ranges to anchors
+    listed = open_source(f"bag:{path}?ranges=/uwb/{{robot}}/{{anchor}}/range&odom=/r1/odom&robots=r2", load_config())
+    assert sum(isinstance(e, RobotRangeEvent) for e in listed) == 30 and listed.meta.robots == ["r2", "r1", "t3"]
+    with pytest.raises(SourceError, match="names none"):
+        open_source(f"bag:{path}?ranges=/uwb/r1/*/range&odom=/{{robot}}/odom", load_config())
+    with pytest.raises(SourceError, match="no odometry topic matches"):
+        open_source(f"bag:{path}?ranges=/uwb/{{robot}}/{{anchor}}/range&odom=/{{robot}}/wheels", load_config())

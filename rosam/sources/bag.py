@@ -1,11 +1,15 @@
 """ROS 1 `.bag` and ROS 2 bags (sqlite3 or MCAP), read without ROS by the rosbags package.
 
-    bag:PATH[?ranges=/uwb/*/distance&odom=/wheel_odom&gt=/vicon/robot&odom_from=auto]
+    bag:PATH[?ranges=/uwb/*/distance&odom=/wheel_odom&gt=/vicon/robot&odom_from=auto&robots=A,B]
 
 ``ranges`` (alias ``range_topic``) is one topic or a pattern over many, one per node pair, with
 the ids in the name (``rosam.sources.bag_topics``); ``odom`` (alias ``odom_topic``) the odometry
 topic; ``gt`` a ground-truth topic (PoseStamped, PoseWithCovarianceStamped, Odometry or
-TransformStamped, e.g. mocap), read once when the bag is opened, for the metrics only. The
+TransformStamped, e.g. mocap), read once when the bag is opened, for the metrics only. Several
+robots: ``odom`` and ``gt`` may be patterns too (``/{robot}/odom``, ``/vicon/*``: ``*`` is the
+robot), each robot's odometry and truth its own, and a range topic whose pair names two robots
+(a robot of the odometry pattern, of the range pattern's ``{robot}`` or of ``robots=``) is a range
+between robots (bag_topics says how). The
 messages are streamed: a reorder buffer of ``input.max_time_jump_s`` of bag time puts them in
 header-stamp order, so a bag never has to fit in memory.
 
@@ -33,11 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from rosam.core.errors import SourceError
-from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.events import OdometryEvent, RangeEvent, RobotRangeEvent
 from rosam.core.se2 import between, velocity_increment
 from rosam.core.source import GroundTruth, Source, SourceMeta
 from rosam.core.trajectory import Trajectory
-from rosam.sources.bag_topics import GT_TYPES, TopicPattern, truth_pose
+from rosam.sources.bag_topics import GT_TYPES, TopicPattern, robot_pattern, truth_pose
 
 RANGE_TYPES = ("sensor_msgs/msg/Range", "sensor_msgs/Range")
 ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
@@ -81,8 +85,8 @@ def _twist(msg):
 class _OdometryIntegrator:
     """nav_msgs/Odometry messages -> OdometryEvents, one per message after the first."""
 
-    def __init__(self, mode: str):
-        self.mode = mode
+    def __init__(self, mode: str, robot: str | None = None):
+        self.mode, self.robot = mode, robot
         self._last: tuple | None = None  # (t, pose, pose set, twist)
 
     def __call__(self, msg, t: float) -> OdometryEvent | None:
@@ -103,10 +107,10 @@ class _OdometryIntegrator:
                 return None
             (px, py, pw), _ = last[3]
             inc, cov = velocity_increment(0.5 * (vx + px), 0.5 * (vy + py), 0.5 * (w + pw), dt, cov)
-            return OdometryEvent(t, float(inc[0]), float(inc[1]), float(inc[2]), cov)
+            return OdometryEvent(t, float(inc[0]), float(inc[1]), float(inc[2]), cov, self.robot)
         dx, dy, dth = (float(v) for v in between(last[1], pose))
         cov = velocity_increment(vx, vy, w, dt, cov)[1] if (cov is not None and dt > 0.0) else None
-        return OdometryEvent(t, dx, dy, dth, cov)
+        return OdometryEvent(t, dx, dy, dth, cov, self.robot)
 
 
 LAG_WARMUP = 64  # messages whose median stamp-to-bag-time lag is the reference for the rest
@@ -129,28 +133,60 @@ def _is_range_type(conn) -> bool:
 
 class BagSource(Source):
     def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None, odom_from: str = "auto",
-                 max_skew_s: float = 10.0, gt_topic: str | None = None):
+                 max_skew_s: float = 10.0, gt_topic: str | None = None, robots: list[str] = ()):
         self.path = path
         self._max_skew_s = max_skew_s
         self._odom_from = odom_from
-        self._odom_topic = odom_topic
         with self._reader() as reader:
             topics = {c.topic: c for c in reader.connections}
             listing = ", ".join(sorted(topics)) or "none"
             self._range_ids = self._range_topics(topics, range_topic, listing)
-            if odom_topic is None:
-                found = sorted(t for t, c in topics.items() if c.msgtype in ODOM_TYPES and t != gt_topic)
-                self._odom_topic = found[0] if found else None
-            elif odom_topic not in topics:
-                raise SourceError(f"{path}: no topic {odom_topic} (topics: {listing})")
-            truth = self._read_truth(reader, topics, gt_topic, listing) if gt_topic else None
+            self._odom_ids = self._odom_topics(topics, odom_topic, gt_topic, listing)
+            truth = self._truth(reader, topics, gt_topic, listing) if gt_topic else None
+        # Robots: listed, of the odometry pattern, or measuring the ranges; a range topic whose
+        # anchor end is one of them is a range between two robots.
+        ids = list(robots) + [r for r in self._odom_ids.values() if r] + [r for _, r in self._range_ids.values() if r]
+        self.robots = list(dict.fromkeys(ids))
+        if len(self.robots) > 1 and any(r is None for _, r in self._range_ids.values()):
+            raise SourceError(f"{path}: several robots ({', '.join(self.robots)}) but a range topic that names none; "
+                              "name it in the pattern, e.g. ?ranges=/uwb/{robot}/{anchor}/range")
         names = sorted(self._range_ids)
         shown = names[0] if len(names) == 1 else f"{len(names)} topics ({range_topic})"
+        odom = sorted(self._odom_ids)
+        shown_odom = (odom[0] if len(odom) == 1 else f"{len(odom)} topics ({odom_topic})") if odom else "none"
         super().__init__(SourceMeta(
             name=f"bag:{path.name}", finite=True, ground_truth=truth,
-            description=f"ROS bag {path.name}: ranges {shown}, odometry {self._odom_topic or 'none'}"
-                        + (f", truth {gt_topic}" if gt_topic else ""),
+            description=f"ROS bag {path.name}: ranges {shown}, odometry {shown_odom}"
+                        + (f", truth {gt_topic}" if gt_topic else "")
+                        + (f", robots {', '.join(self.robots)}" if len(self.robots) > 1 else ""),
+            robots=self.robots if len(self.robots) > 1 else [],
         ))
+
+    def _odom_topics(self, topics: dict, pattern: str | None, gt_topic: str | None, listing: str) -> dict:
+        """topic -> robot id (None: the one robot's) of the odometry topics."""
+        if pattern is None:
+            found = sorted(t for t, c in topics.items() if c.msgtype in ODOM_TYPES and t != gt_topic)
+            return {found[0]: None} if found else {}
+        pat = robot_pattern(pattern)
+        if not pat.wild:
+            if pattern not in topics:
+                raise SourceError(f"{self.path}: no topic {pattern} (topics: {listing})")
+            return {pattern: None}
+        out = {t: pat.ids(t)[1] for t in sorted(topics) if topics[t].msgtype in ODOM_TYPES and pat.ids(t)}
+        if not out:
+            raise SourceError(f"{self.path}: no odometry topic matches {pattern} (topics: {listing})")
+        return out
+
+    def _truth(self, reader, topics: dict, pattern: str, listing: str) -> GroundTruth:
+        """One ground-truth topic, or one per robot (a pattern: the first robot's is ``trajectory``)."""
+        pat = robot_pattern(pattern)
+        if not pat.wild:
+            return GroundTruth(self._read_truth(reader, topics, pattern, listing))
+        found = {pat.ids(t)[1]: t for t in sorted(topics) if pat.ids(t)}
+        if not found:
+            raise SourceError(f"{self.path}: no ground-truth topic matches {pattern} (topics: {listing})")
+        robots = {r: self._read_truth(reader, topics, t, listing) for r, t in found.items()}
+        return GroundTruth(next(iter(robots.values())), robots=robots if len(robots) > 1 else {})
 
     def _range_topics(self, topics: dict, pattern: str | None, listing: str) -> dict:
         """topic -> (anchor id, robot id) from its name (None: from the message)."""
@@ -168,7 +204,7 @@ class BagSource(Source):
             raise SourceError(f"{self.path}: no topic matches {pattern} (topics: {listing})")
         return out
 
-    def _read_truth(self, reader, topics: dict, gt_topic: str, listing: str) -> GroundTruth:
+    def _read_truth(self, reader, topics: dict, gt_topic: str, listing: str) -> Trajectory:
         """The ground-truth topic's poses, in stamp order; a message that cannot be read is counted."""
         conn = topics.get(gt_topic)
         if conn is None:
@@ -177,7 +213,7 @@ class BagSource(Source):
             raise SourceError(f"{self.path}: ground-truth topic {gt_topic} is {conn.msgtype}; expected one of "
                               "PoseStamped, PoseWithCovarianceStamped, Odometry, TransformStamped")
         rows = []
-        self._gt_problems = 0
+        self._gt_problems = getattr(self, "_gt_problems", 0)
         try:
             for c, bag_ns, raw in reader.messages(connections=[conn]):
                 try:
@@ -190,7 +226,7 @@ class BagSource(Source):
         if not rows:
             raise SourceError(f"{self.path}: ground-truth topic {gt_topic} has no readable pose")
         a = np.array(sorted(rows))
-        return GroundTruth(Trajectory(a[:, 0], a[:, 1:4]))
+        return Trajectory(a[:, 0], a[:, 1:4])
 
     @contextmanager
     def _reader(self):
@@ -215,12 +251,12 @@ class BagSource(Source):
 
     def _rows(self):
         """(stamp, order, event, bag time) per usable message, in the bag's order."""
-        odometry = _OdometryIntegrator(self._odom_from)
+        odometry = {t: _OdometryIntegrator(self._odom_from, r) for t, r in self._odom_ids.items()}
         if getattr(self, "_gt_problems", 0):
             self.problems.add("undecodable message", f"{self.path}: {self._gt_problems} ground-truth message(s) "
                               "could not be read")
         with self._reader() as reader:
-            wanted = [c for c in reader.connections if c.topic in self._range_ids or c.topic == self._odom_topic]
+            wanted = [c for c in reader.connections if c.topic in self._range_ids or c.topic in self._odom_ids]
             try:
                 for conn, bag_ns, raw in reader.messages(connections=wanted):
                     try:
@@ -275,8 +311,11 @@ class BagSource(Source):
         ids = self._range_ids.get(conn.topic)
         if ids is not None:
             anchor, robot = ids
-            return t, 1, RangeEvent(t, anchor if anchor is not None else _anchor_id(msg), float(msg.range), robot=robot)
-        ev = odometry(msg, t)
+            anchor = anchor if anchor is not None else _anchor_id(msg)
+            if robot is not None and anchor in self.robots:  # both ends are robots
+                return t, 1, RobotRangeEvent(t, robot, anchor, float(msg.range))
+            return t, 1, RangeEvent(t, anchor, float(msg.range), robot=robot)
+        ev = odometry[conn.topic](msg, t)
         return None if ev is None else (t, 0, ev)
 
     def __iter__(self):
@@ -288,14 +327,17 @@ def open_bag(arg, options, config) -> Source:
     path = Path(arg)
     if not path.exists():
         raise SourceError(f"bag not found: {path}")
-    known = {"ranges", "range_topic", "odom", "odom_topic", "odom_from", "gt"}
+    known = {"ranges", "range_topic", "odom", "odom_topic", "odom_from", "gt", "robots"}
     unknown = set(options) - known
     if unknown:
         raise SourceError(f"unknown bag option '{sorted(unknown)[0]}' (known: {', '.join(sorted(known))})")
     odom_from = options.get("odom_from", "auto")
     if odom_from not in ODOM_FROM:
         raise SourceError(f"bag option odom_from must be one of {', '.join(ODOM_FROM)}, got {odom_from!r}")
+    robots = [r.strip() for r in options.get("robots", "").split(",") if r.strip()]
+    if "robots" in options and not robots:
+        raise SourceError("bag option robots must name robot ids, comma-separated (robots=r1,r2)")
     limits = getattr(config, "input", None)
     return BagSource(path, options.get("ranges", options.get("range_topic")),
                      options.get("odom", options.get("odom_topic")), odom_from,
-                     limits.max_time_jump_s if limits is not None else 10.0, options.get("gt") or None)
+                     limits.max_time_jump_s if limits is not None else 10.0, options.get("gt") or None, robots)

@@ -8,6 +8,13 @@ A bag recorded as drivers publish it has one range topic per node pair, the ids 
 
 A pattern without ``*`` or ``{...}`` is one topic, its anchor id taken from the message (the
 header's frame, ``anchor_`` dropped, or an ``anchor_id`` field).
+
+Several robots. The odometry and ground-truth topics may be patterns as well, one topic per
+robot, ``*`` or ``{robot}`` the robot id (``odom=/{robot}/odom``, ``gt=/vicon/*``). The robots are
+the ids these patterns and the range pattern's ``{robot}`` find, plus those listed with
+``robots=r1,r2`` (tags without odometry). A range topic whose pair names two robots, i.e. whose
+``{anchor}`` (or ``*``) is a robot id (``/uwb/r1/r2/range`` with ``{robot}`` = r1), is a range
+between robots: r1 measured its distance to r2.
 """
 from __future__ import annotations
 
@@ -57,6 +64,11 @@ class TopicPattern:
             return None
         d = m.groupdict()
         return d.get("anchor"), d.get("robot")
+
+
+def robot_pattern(text: str) -> TopicPattern:
+    """A pattern over one topic per robot (odometry, ground truth): ``*`` is the robot id."""
+    return TopicPattern(text.replace("*", "{robot}"))
 
 
 def _get(msg, path: str):
