@@ -173,7 +173,7 @@ def _events(spec):
 def test_round_trip_keeps_every_event(tmp_path, spec):
     src, evs = _events(spec)
     buf = io.StringIO()
-    n, names = write_pyfg(src, buf, evs, range_sigma=0.3)
+    n, names, _ = write_pyfg(src, buf, evs, range_sigma=0.3)
     assert n == len(evs)
     p = tmp_path / "rt.pyfg"
     p.write_text(buf.getvalue())
@@ -313,3 +313,40 @@ def test_unstamped_robot_ranges_take_the_first_poses_time_and_say_when_the_other
     assert [(e.t, e.robot, e.other) for e in between] == [(2.0, "A", "B"), (4.0, "B", "A")]
     assert src.problems.counts["robot-to-robot range between poses at different times"] == 1
     assert src.meta.robots == ["A", "B"] and src.meta.start_poses == {} and src.meta.start_pose is None
+
+
+@pytest.mark.parametrize("spec", ["sim:multirobot?duration_s=20", "cora"])
+def test_several_robots_round_trip_through_pyfg(tmp_path, spec):
+    """export --format pyfg of several robots writes one chain per robot and the ranges between
+    them, and pyfg: reads back every event, each robot's start pose and truth."""
+    if spec == "cora":
+        p0 = tmp_path / "cora.pyfg"
+        p0.write_text(cora_graph())
+        spec = f"pyfg:{p0}"
+    src, evs = _events(spec)
+    buf = io.StringIO()
+    n, _, prefixes = write_pyfg(src, buf, evs, range_sigma=0.3)
+    assert prefixes == {r: r for r in src.meta.robots}
+    p = tmp_path / "rt.pyfg"
+    p.write_text(buf.getvalue())
+    back, evs2 = _events(f"pyfg:{p}")
+    assert n == len(evs) == len(evs2) and back.meta.robots == src.meta.robots
+    assert not set(back.problems.counts) - {"non-positive range variance"}
+    for a, b in zip(evs, evs2):
+        assert type(a) is type(b) and a.t == b.t
+        if isinstance(a, RobotRangeEvent):
+            assert (a.robot, a.other, a.range) == (b.robot, b.other, b.range)
+        elif isinstance(a, RangeEvent):
+            assert (a.robot, a.anchor, a.range) == (b.robot, b.anchor, b.range)
+        else:
+            assert (a.robot, a.dx, a.dy, a.dtheta) == (b.robot, b.dx, b.dy, b.dtheta)
+    assert back.meta.start_poses == src.meta.start_poses
+    for r, traj in src.meta.ground_truth.robots.items():
+        got = back.meta.ground_truth.robots[r]
+        assert np.allclose(got.poses, traj.poses_at(got.t), atol=1e-9)
+
+
+def test_robot_prefixes_are_pyfg_names():
+    from rosam.sources.pyfg_write import robot_prefixes
+    assert robot_prefixes(["A", "B"]) == {"A": "A", "B": "B"}
+    assert robot_prefixes(["r2", "r1", "L", "C"]) == {"C": "C", "L": "A", "r1": "B", "r2": "D"}

@@ -62,8 +62,11 @@ def main(args) -> int:
 def _write_pyfg(source, f, events, config) -> int:
     from rosam.sources.pyfg_write import write_pyfg
 
-    n, names = write_pyfg(source, f, events, range_sigma=config.ekf.noise.range_sigma)
+    n, names, robots = write_pyfg(source, f, events, range_sigma=config.ekf.noise.range_sigma)
     renamed = {a: lm for a, lm in names.items() if lm != f"L{a}"}
     if renamed:
         print("anchor ids renamed to PyFG landmarks: " + ", ".join(f"{a} -> {lm}" for a, lm in renamed.items()))
+    renamed = {r: p for r, p in robots.items() if p != r}
+    if renamed:
+        print("robot ids renamed to PyFG pose names: " + ", ".join(f"{r} -> {p}" for r, p in renamed.items()))
     return n

@@ -33,6 +33,7 @@ import math
 from contextlib import contextmanager
 from itertools import chain, count
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -133,7 +134,7 @@ def _is_range_type(conn) -> bool:
 
 class BagSource(Source):
     def __init__(self, path: Path, range_topic: str | None, odom_topic: str | None, odom_from: str = "auto",
-                 max_skew_s: float = 10.0, gt_topic: str | None = None, robots: list[str] = ()):
+                 max_skew_s: float = 10.0, gt_topic: str | None = None, robots: Sequence[str] = ()):
         self.path = path
         self._max_skew_s = max_skew_s
         self._odom_from = odom_from
@@ -172,7 +173,7 @@ class BagSource(Source):
             if pattern not in topics:
                 raise SourceError(f"{self.path}: no topic {pattern} (topics: {listing})")
             return {pattern: None}
-        out = {t: pat.ids(t)[1] for t in sorted(topics) if topics[t].msgtype in ODOM_TYPES and pat.ids(t)}
+        out = {t: ids[1] for t in sorted(topics) if topics[t].msgtype in ODOM_TYPES and (ids := pat.ids(t)) and ids[1]}
         if not out:
             raise SourceError(f"{self.path}: no odometry topic matches {pattern} (topics: {listing})")
         return out
@@ -182,7 +183,7 @@ class BagSource(Source):
         pat = robot_pattern(pattern)
         if not pat.wild:
             return GroundTruth(self._read_truth(reader, topics, pattern, listing))
-        found = {pat.ids(t)[1]: t for t in sorted(topics) if pat.ids(t)}
+        found = {ids[1]: t for t in sorted(topics) if (ids := pat.ids(t)) and ids[1]}
         if not found:
             raise SourceError(f"{self.path}: no ground-truth topic matches {pattern} (topics: {listing})")
         robots = {r: self._read_truth(reader, topics, t, listing) for r, t in found.items()}
