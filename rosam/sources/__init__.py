@@ -19,15 +19,15 @@ SOURCES: dict[str, tuple[str, str, bool, str]] = {
     "plaza2": ("rosam.sources.plaza", "open_plaza2", False,
                "CMU Plaza2 real log (gtsam wheel): 410 s, 4 radio beacons, RTK GPS truth"),
     "sim": ("rosam.sources.sim", "open_sim", False,
-            "seeded simulator; sim:NAME for a scenario, ?key=value to override options"),
+            "seeded simulator; sim:NAME for a scenario, ?key=value to override options, ?robot=ID for one robot of several"),
     "log": ("rosam.sources.logfile", "open_log", True,
-            "log:PATH, rosam's own JSON Lines log (or a `rosam live` recording)"),
+            "log:PATH, rosam's own JSON Lines log (v1-v3; v3: several robots) or a `rosam live` recording"),
     "capture": ("rosam.sources.capture", "open_capture", True,
-                "capture:PATH[?format=NAME|auto&tag=ID&rate=HZ&tag_height=M], a raw UWB byte capture"),
+                "capture:PATH[?format=NAME|auto&tag=ID&rate=HZ&tag_height=M], a raw UWB byte capture (every tag; ?tag=ID for one)"),
     "bag": ("rosam.sources.bag", "open_bag", True,
-            "bag:PATH[?ranges=/uwb/*/distance&odom=..&gt=/vicon/robot], ROS 1 .bag, ROS 2 bag folder, .mcap or .db3"),
+            "bag:PATH[?ranges=/uwb/*/distance&odom=..&gt=/vicon/robot&robots=..], ROS 1 .bag, ROS 2 bag folder, .mcap or .db3"),
     "pyfg": ("rosam.sources.pyfg", "open_pyfg", True,
-             "pyfg:PATH[?robot=A], a PyFG factor graph (CORA); pyfg:goats_15 / goats_16 from the gtsam wheel"),
+             "pyfg:PATH[?robot=A&dt=1], a PyFG factor graph (CORA): every robot, ?robot=ID for one; pyfg:goats_15 / goats_16 from the gtsam wheel"),
 }
 
 DEFAULT_SOURCE = "plaza2"
