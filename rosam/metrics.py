@@ -124,7 +124,8 @@ def estimator_metrics(run, result, evaluation=None) -> dict:
     online = run.online.trajectory()
     best = run.refined if run.refined is not None else final
     best_est = run.refined_estimate if run.refined is not None else est
-    res = range_residuals(best, best_est, result.ranges)
+    from rosam.metrics_robots import robot_residuals
+    res, _ = robot_residuals(run, best, best_est, result.ranges, range_residuals)
     stats = run.estimator.stats.as_dict()
     m = {
         "ate_online_m": None, "ate_final_m": None, "ate_refined_m": None, "ate_unaligned_m": None,

@@ -89,3 +89,30 @@ def _method(how: dict) -> tuple[str, int]:
     align = how.get("align", True)
     method = ("se2" if align else "none") if isinstance(align, bool) else align
     return method, int(how.get("n", 10))
+
+
+def robot_residuals(run, best, best_est, ranges, residuals):
+    """(residuals, times) of the ranges against the trajectory of the robot that measured
+    each (one robot: ``best``); ``residuals`` is ``rosam.metrics.range_residuals``."""
+    if not run.robots:
+        res = residuals(best, best_est, ranges)
+        return res, _times(best, best_est, ranges)
+    parts, times = [], []
+    for r, rr in run.robots.items():
+        traj = rr.refined if rr.refined is not None and len(rr.refined) else rr.final
+        if traj is None or not len(traj):
+            continue
+        mine = [e for e in ranges if e.robot == r]
+        est = rr.estimate if rr.estimate is not None else best_est  # its own map (one copy per robot)
+        parts.append(residuals(traj, est, mine))
+        times.append(_times(traj, est, mine))
+    if not parts:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(parts), np.concatenate(times)
+
+
+def _times(traj, estimate, ranges) -> np.ndarray:
+    """Times of the ranges ``range_residuals`` scores, in its order (same filter)."""
+    if estimate is None or not estimate.anchors or len(traj) == 0:
+        return np.zeros(0)
+    return np.array([r.t for r in ranges if r.anchor in estimate.anchors and traj.t[0] <= r.t <= traj.t[-1]])

@@ -29,6 +29,7 @@ class RobotRun:
     _online_cov: array = field(default_factory=lambda: array("d"))
     final: Trajectory | None = None
     refined: Trajectory | None = None
+    estimate: Estimate | None = None  # at the end (after refine): this robot's map as its estimator has it
     stats: dict = field(default_factory=dict)
 
     def online_covariances(self) -> np.ndarray:
@@ -244,5 +245,6 @@ def _finish_robots(run: EstimatorRun) -> None:
         rr = run.robots.setdefault(r, RobotRun())
         rr.final = _call(run, "final_trajectory", est.final_trajectory_of, r)
         rr.refined = _call(run, "refine", est.refined_of, r) if run.refined is not None else None
+        rr.estimate = _call(run, "estimate", est.estimate_of, r)
         stats = _call(run, "stats", est.stats_of, r)
         rr.stats = stats.as_dict() if stats is not None else {}

@@ -10,6 +10,7 @@ import numpy as np
 from rosam.core.estimator import Estimate
 from rosam.core.trajectory import Trajectory
 from rosam.metrics import Rigid2D, ate, position_errors, range_residuals
+from rosam.metrics_robots import robot_residuals
 from rosam.report.palette import estimator_color
 from rosam.rpe import rpe_series
 
@@ -94,13 +95,6 @@ def _aligned_anchors(estimate: Estimate | None, T: Rigid2D) -> list[AlignedAncho
             for aid, a in sorted(estimate.anchors.items())]
 
 
-def _residual_times(traj: Trajectory, estimate: Estimate | None, ranges) -> np.ndarray:
-    """Times of the ranges ``range_residuals`` scores, in its order (same filter)."""
-    if estimate is None or not estimate.anchors or len(traj) == 0:
-        return np.zeros(0)
-    return np.array([r.t for r in ranges if r.anchor in estimate.anchors and traj.t[0] <= r.t <= traj.t[-1]])
-
-
 def estimator_view(name: str, run, result, color: str, evaluation=None) -> EstimatorView:
     gt = result.source.meta.ground_truth
     refined = run.refined is not None and len(run.refined) > 0
@@ -124,8 +118,8 @@ def estimator_view(name: str, run, result, color: str, evaluation=None) -> Estim
     if run.robots:
         _robot_paths(v, run, gt, how, t0)
     v.anchors = _aligned_anchors(best_est, v.T)
-    v.residuals = range_residuals(best, best_est, result.ranges)
-    v.residual_t = _residual_times(best, best_est, result.ranges) - t0
+    v.residuals, t = robot_residuals(run, best, best_est, result.ranges, range_residuals)
+    v.residual_t = t - t0
     return v
 
 

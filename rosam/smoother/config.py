@@ -135,6 +135,11 @@ class StartupConfig:
     fix_max_wait_s: float = knob(30.0, **_POS, why="no fix this long (anchors out of reach): start at "
                              "the anchors' centroid")
     heading_sigma: float = knob(3.14159, **_POS, why="the start heading's prior: uninformative")
+    place_heading_sigma: float = knob(0.1, **_POS, why=(
+        "several robots: a robot with no stated start joins the window once its ranges to the "
+        "mapped anchors fix its heading this well (rad; an angle, so one value for a room and a "
+        "kilometre field; 0.1 rad puts a sensor 10 m out 1 m off, which the window's ranges then "
+        "correct)"))
     heading_after_m: float = knob(1.5, **_POS, why="the heading search waits for this much motion: "
                                   "less does not fix it")
     provisional_heading_after_m: float = knob(0.5, **_POS, why="a provisional heading from this "

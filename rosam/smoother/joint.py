@@ -10,6 +10,7 @@ joins with a prior on its own first keyframe:
 - its stated start pose, when the source states every robot's (one frame for all); or
 - with 3+ known anchors, the start the known anchors fix (``StartHold``, as for one robot),
   once the window runs; the heading is then left to the ranges (its prior is wide).
+- else, from its ranges to the anchors the window has mapped (placement.py).
 A robot that is silent for over half the lag re-joins the same way, from its dead-reckoned
 pose: the window has marginalised its last keyframe by then.
 
@@ -32,6 +33,7 @@ from rosam.core.trajectory import Trajectory
 from rosam.core.validate import usable
 
 from .graph import BetweenRecord, RobotRangeRecord, X, robot_range
+from .placement import Placement
 from .robots import MultiTrack
 from .smoother import Smoother
 from .startup import StartHold
@@ -40,10 +42,10 @@ from .window import SOLVER_ERRORS
 
 
 def can_share_frame(context: EstimatorContext, robots: list) -> bool:
-    """Whether several robots can be placed in one frame from the start: every robot's start
-    pose stated, or 3+ known anchors to fix each one's."""
-    stated = dict(context.start_poses)
-    return all(r in stated for r in robots) or len(context.known_anchors) >= 3
+    """Whether several robots can be placed in one frame: always, for this smoother (a robot
+    without a stated start is placed from known anchors, else from the anchors the window has
+    mapped; one never placed is counted and warned of)."""
+    return len(robots) > 1
 
 
 class JointSmoother(Smoother):
@@ -97,22 +99,45 @@ class JointSmoother(Smoother):
 
     def _arrive(self, r) -> None:
         stated = self._stated.get(r, self._ctx.start_pose if not self._stated else None)
+        s = self.cfg.startup
         if stated is not None:
             self.track.add_robot(r, np.array(stated, dtype=float), self.first_pose_cov())
         elif len(self._known) >= 3:
             self._holds[r] = StartHold(self.cfg, self._known, self._stats(r))
         elif not self.track.order:  # the first robot without a frame to join: it is the frame
             self.track.add_robot(r, np.zeros(3), self.first_pose_cov())
-        else:
-            self._holds[r] = None
-        if not self.track.order or self.track.order[0] != r:
+        else:  # placed from its ranges to the anchors the window has mapped
+            self._holds[r] = Placement(self.cfg.window.lag_s, s.window_s, s.place_heading_sigma)
+        if self.track.order and self.track.order[0] == r:
+            self.startup.heading_known = True  # stated, or the frame's own origin
+
+    def _mapped(self) -> dict:
+        an = self.anchors
+        return {a: (float(an.xy[a][0]), float(an.xy[a][1])) for a in an.index}
+
+    def _corrected(self, a: str, z: float) -> float:
+        s, b = self.anchors.calib[self.anchors.key(a)]
+        return (z - b) / s if s > 0 else z
+
+    def _place(self, r, hold: Placement, event: Event) -> None:
+        hold.add(event)
+        if self.startup.active or self.window.isam is None or len(self.anchors.index) < 3 or not hold.due():
             return
-        self.startup.heading_known = stated is not None
+        placed = hold.place(self._mapped(), self._corrected, max(self._noise.sigma, self.cfg.startup.range_sigma))
+        if placed is None:
+            return
+        del self._holds[r]
+        self.track.add_robot(r, *placed)
+        self.stats_of(r).extra["placed_after_s"] = float(event.t - (self.track.kf_t[0] if len(self.track) else event.t))
+        self._take(r, event)
 
     def _hold_robot(self, r, event: Event) -> None:
         hold = self._holds[r]
         if hold is None:  # nothing to place it from: counted, never estimated
             self._count(r, "events_unplaced")
+            return
+        if isinstance(hold, Placement):
+            self._place(r, hold, event)
             return
         lead_ready = bool(self.track.order) and not self.startup.active
         fix = hold.add(event)
@@ -190,7 +215,7 @@ class JointSmoother(Smoother):
 
     def _finish_tracks(self) -> None:
         for r, hold in list(self._holds.items()):  # never fixed: placed as one robot would be
-            if hold is not None and hold.held:
+            if isinstance(hold, StartHold) and hold.held:
                 del self._holds[r]
                 self.track.add_robot(r, *hold.gauge(*hold.without_fix()))
                 for ev in hold.held:
