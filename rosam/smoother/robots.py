@@ -139,6 +139,18 @@ class MultiTrack:
         for rec in self.tracks[robot].take(ev):
             yield self._renumber(robot, rec)
 
+    def newest_keyframes(self) -> list[int]:
+        """Each robot's newest keyframe (the window reads them back after each update: the
+        newest of all is one robot's only)."""
+        return [idx[-1] for idx in self._idx.values() if idx]
+
+    def set_kf_cov(self, k: int, cov) -> None:
+        """Keyframe k's marginal, from the window: its robot's latest keyframe covariance
+        when k is that robot's newest."""
+        robot = self.robot_at(k)
+        if self.newest_of(robot) == k:
+            self.tracks[robot].kf_cov = cov
+
     def _renumber(self, robot, rec):
         idx = self._idx[robot]
         if isinstance(rec, RangeRecord):

@@ -57,6 +57,8 @@ class Window:
         self._newest: tuple[int, np.ndarray] | None = None  # (keyframe, marginal) for estimate()
         self._solved: tuple[int, np.ndarray] | None = None  # (newest solved keyframe, its marginal)
         self.scale = ScaleFit(cfg, anchors, track)
+        # Several robots (robots.py): keyframes marginalised above the window's oldest one
+        self._gone: set | None = set() if hasattr(track, "newest_keyframes") else None
         self.cv = NativeCalibration(anchors, ranges) if cfg.range.scale_sigma_native >= 1 else JointCalibration(anchors, ranges)
 
     @staticmethod
@@ -245,11 +247,29 @@ class Window:
         window starts after them."""
         kf_t, P, est = self.track.kf_t, self.track.kf_pose, self.isam.calculateEstimatePose2
         i, last, newest = self.lo, min(solved, len(self.track) - 1), len(self.track) - 1
+        if self._gone is not None:
+            return self._read_leaving_interleaved(t_cut, last, newest)
         while i < last and kf_t[i] < t_cut:
             p = est(X(i))
             P[i] = (p.x(), p.y(), p.theta())
             i += 1
         while i < newest and kf_t[i] < t_cut:
+            i += 1
+        return i
+
+    def _read_leaving_interleaved(self, t_cut: float, last: int, newest: int) -> int:
+        """``_read_leaving`` for several robots, whose keyframes' times need not rise with
+        their numbers (a robot's held ranges get keyframes at their own, older times): every
+        keyframe of the window is looked at, and those gone are remembered."""
+        kf_t, P, est, gone = self.track.kf_t, self.track.kf_pose, self.isam.calculateEstimatePose2, self._gone
+        for i in range(self.lo, last):
+            if kf_t[i] < t_cut and i not in gone:
+                p = est(X(i))
+                P[i] = (p.x(), p.y(), p.theta())
+                gone.add(i)
+        i = self.lo
+        while i < newest and (i in gone or kf_t[i] < t_cut):
+            gone.discard(i)
             i += 1
         return i
 
@@ -262,6 +282,12 @@ class Window:
         self._pop_records()
         p = isam.calculateEstimatePose2(X(n - 1))
         pose = (p.x(), p.y(), p.theta())
+        newest = getattr(tr, "newest_keyframes", None)
+        for k in (newest() if newest is not None else ()):  # several robots: each one's newest too
+            if k != n - 1 and lo <= k < self.n_solved:
+                q = isam.calculateEstimatePose2(X(k))
+                if math.isfinite(q.x() + q.y() + q.theta()):
+                    tr.kf_pose[k] = (q.x(), q.y(), q.theta())
         xy = {a: isam.calculateEstimatePoint2(L(j)) for a, j in an.index.items()}
         calib = {ck: self.cv.read(isam, ck) for ck in an.calib}
         # one sum: NaN or inf anywhere makes it non-finite (per-array checks cost more than the read)
@@ -356,6 +382,12 @@ class Window:
             if np.all(np.isfinite(cov)):
                 self.track.kf_cov = cov
                 self._newest = (len(self.track) - 1, cov)
+            newest = getattr(self.track, "newest_keyframes", None)
+            for k in (newest() if newest is not None else ()):  # several robots: each one's newest
+                if self.lo <= k < min(self.n_solved, len(self.track) - 1):
+                    ck = self.isam.marginalCovariance(X(k))
+                    if np.all(np.isfinite(ck)):
+                        self.track.set_kf_cov(k, ck)
             for a, j in an.index.items():
                 ca = self.isam.marginalCovariance(L(j))
                 if np.all(np.isfinite(ca)):
