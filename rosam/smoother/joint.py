@@ -37,7 +37,7 @@ from .placement import Placement
 from .robots import MultiTrack
 from .smoother import Smoother
 from .startup import StartHold
-from .track import Track
+from .track import KEYFRAME_SLACK, Track
 from .window import SOLVER_ERRORS
 
 
@@ -65,6 +65,7 @@ class JointSmoother(Smoother):
         self._marg: dict = {}  # robot -> (keyframe, updates, covariance)
         self._refined = False
         self._announced = list(robots or [])
+        self._t_solved: float | None = None  # the newest keyframe's time at the last update
 
     def _new_track(self, noise, start, start_cov, spill: bool):
         cfg = self.cfg
@@ -175,10 +176,22 @@ class JointSmoother(Smoother):
         s.ranges_rejected += st.ranges_rejected - rejected
 
     def _solve_if_due(self) -> None:
-        if self._update_due and self.window.worth_solving():
-            self._update_due = False
-            self.window.update()
-            self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
+        """With odometry, at most one update per keyframe interval of data for all robots
+        together (one robot alone updates once per keyframe; N robots updating at each of
+        theirs pay N updates of an N-times larger window), the odometry carrying each robot's
+        pose between. Without odometry an update at every robot's keyframe: a tag's pose is
+        only as good as its last solve (four tags, one update per interval: median error
+        up to 13 % above each tag's own run)."""
+        if not (self._update_due and self.window.worth_solving()):
+            return
+        t = self.track.kf_t[-1] if len(self.track) else 0.0
+        interval = 0.0 if self.track.range_only else KEYFRAME_SLACK * self.cfg.window.keyframe_s
+        if self._t_solved is not None and self.window.isam is not None and t - self._t_solved < interval:
+            return
+        self._t_solved = t
+        self._update_due = False
+        self.window.update()
+        self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
 
     def _record(self, rec) -> None:
         if isinstance(rec, BetweenRecord) and rec.i != rec.j and \
