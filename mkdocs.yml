@@ -15,6 +15,7 @@ nav:
   - Devices: devices.md
   - Live: live.md
   - Estimators: estimators.md
+  - Several robots: robots.md
   - Evaluation: evaluation.md
   - Results: results.md
   - Bench and tune: bench.md

@@ -190,3 +190,18 @@ def test_left_out_robot_ranges_and_robots_are_warned():
     w = " | ".join(res.metrics["warnings"])
     assert "ekf estimates each robot alone: 21 robot-to-robot range(s) were not used" in w
     assert "rosam: 1 robot-to-robot range(s) came while one of their robots was not in the estimate" in w
+
+
+def test_a_robot_without_a_start_is_placed_from_the_mapped_anchors():
+    """sim:multirobot states robot A's start only: B is placed in A's frame from its ranges to
+    the anchors the window has mapped (a fix, then its heading from its own path), later
+    than it appears; its estimate is then in the frame of A's."""
+    res = run_pipeline("sim:multirobot?seed=1&n_robots=2&duration_s=80", ["rosam"], Config(), refine=False,
+                       progress=False)
+    m = res.metrics["estimators"]["rosam"]
+    run = res.result.runs["rosam"]
+    assert run.estimator.stats_of("B").extra["placed_after_s"] > 0
+    assert m["robots"]["B"]["ate_final_m"] < 0.1 and m["robots"]["A"]["ate_final_m"] < 0.1
+    # one alignment for both: B is placed where A's map says, not in a frame of its own
+    assert m["ate_final_m"] < 1.5 * max(m["robots"]["A"]["ate_final_m"], m["robots"]["B"]["ate_final_m"])
+    assert m["robots"]["B"]["inter_robot_ranges_used"] > 0
