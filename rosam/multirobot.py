@@ -125,7 +125,7 @@ class PerRobot:
         raise AttributeError(attr)
 
     def _refine(self) -> Trajectory:
-        self._refined = {r: m.refine() for r, m in self._members.items()}
+        self._refined = {r: getattr(m, "refine")() for r, m in self._members.items()}
         return self._refined.get(next(iter(self._members), None), Trajectory.empty())
 
     # ------------------------------------------------------------------ many robots

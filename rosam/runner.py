@@ -10,7 +10,7 @@ import hashlib
 import time
 from array import array
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -239,7 +239,7 @@ def _finish(run: EstimatorRun, refine: bool) -> bool:
 
 def _finish_robots(run: EstimatorRun) -> None:
     """Each robot's final and refined trajectories and stats, the first robot's included."""
-    est = run.estimator
+    est: Any = run.estimator  # an estimator of several robots (rosam.multirobot.ManyRobots)
     run.robots = {run.lead: RobotRun(run.online, run._online_cov), **run.robots}
     for r in est.robots():
         rr = run.robots.setdefault(r, RobotRun())

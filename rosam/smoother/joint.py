@@ -279,7 +279,7 @@ class JointSmoother(Smoother):
         now = tr.pose_now(self._marginal(r, self.track.newest_of(r)))
         if now is None:
             return None
-        return Estimate(t=float(self._t_last), pose=now[0], cov=self._world_cov(now[0], now[1]),
+        return Estimate(t=self._t_last if self._t_last is not None else 0.0, pose=now[0], cov=self._world_cov(now[0], now[1]),
                         anchors=self.anchors.out, calibration=self.calibration(),
                         pending=self.anchors.init.pending(self.anchors.index))
 

@@ -18,7 +18,7 @@ import numpy as np
 from .graph import BetweenRecord, RangeRecord
 from .motion import compose
 from .rows import Rows
-from .track import Track
+from .track import Track, sensor_positions
 
 
 class RobotTimes:
@@ -182,7 +182,7 @@ class MultiTrack:
         return compose(self.kf_pose[k], (offset[0], offset[1], 0.0))[:2]
 
     def sensor_positions(self, recs) -> np.ndarray:
-        return Track.sensor_positions(self, recs)
+        return sensor_positions(self.kf_pose.array(), recs)
 
     def __getattr__(self, name):
         # the first robot's: start, start_cov, distance, range_only, inc, velocity, ...

@@ -31,6 +31,15 @@ from .rows import Rows
 KEYFRAME_SLACK = 0.9
 
 
+def sensor_positions(P: np.ndarray, recs) -> np.ndarray:
+    """(N, 2) sensor positions of range records on keyframe poses ``P`` (N_kf, 3)."""
+    k = np.array([r.k for r in recs])
+    off = np.array([r.offset for r in recs])
+    th = P[k, 2]
+    return np.column_stack([P[k, 0] + np.cos(th) * off[:, 0] - np.sin(th) * off[:, 1],
+                            P[k, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]])
+
+
 class Track:
     def __init__(self, window: WindowConfig, odometry: OdometryConfig, range_noise,
                  start: np.ndarray, start_cov: np.ndarray, spill: bool = False):
@@ -237,12 +246,7 @@ class Track:
 
     def sensor_positions(self, recs) -> np.ndarray:
         """(N, 2) sensor positions of range records at the current keyframe poses."""
-        P = self.kf_pose.array()
-        k = np.array([r.k for r in recs])
-        off = np.array([r.offset for r in recs])
-        th = P[k, 2]
-        return np.column_stack([P[k, 0] + np.cos(th) * off[:, 0] - np.sin(th) * off[:, 1],
-                                P[k, 1] + np.sin(th) * off[:, 0] + np.cos(th) * off[:, 1]])
+        return sensor_positions(self.kf_pose.array(), recs)
 
     # ------------------------------------------------------------------ outputs
     def pose_now(self, kf_cov: np.ndarray | None = None):
