@@ -4,10 +4,13 @@
 Prints a diff of every (source, estimator, metric): old and new measured value and
 threshold. Without --write nothing is written. A threshold that would get looser is written
 only with --allow-looser, so loosening one is always a visible, reviewed change. Margins
-(rel, abs_m) already in the file are kept; new entries get the default margin. Estimators
-that cannot be imported keep their old entries.
+(rel, abs_m, and the why of a wider one) already in the file are kept; new entries get the
+default margin (2 % + 5 mm, see tests/regression/regression.py); ``--margin REL,ABS_M`` sets
+that margin on every entry measured, except those that state why they need their own.
+Estimators that cannot be imported keep their old entries.
 
-    .venv/bin/python scripts/update_thresholds.py [--cases plaza2,sim:nlos?seed=0] [--write] [--allow-looser]
+    .venv/bin/python scripts/update_thresholds.py [--cases plaza2,sim:nlos?seed=0] [--margin 0.02,0.005]
+                                                  [--write] [--allow-looser]
 """
 from __future__ import annotations
 
@@ -22,22 +25,27 @@ import regression  # noqa: E402
 from rosam.report import available_estimators  # noqa: E402
 
 
-def remeasure(cases: list[str], names: list[str], old: dict) -> tuple[dict, dict[str, float]]:
+def margin_of(before: dict | None, reset: dict | None) -> dict:
+    """The margin an entry keeps: its own when it states why, else ``reset`` when given, else
+    its own, else the default."""
+    if before is not None and (before.get("why") or reset is None):
+        return {k: before[k] for k in ("rel", "abs_m", "why") if k in before}
+    return dict(reset or regression.DEFAULT_MARGIN)
+
+
+def remeasure(cases: list[str], names: list[str], old: dict, margin: dict | None = None) -> dict:
+    """Every case measured at once on the process pool (one task per case and estimator)."""
     new = {c: {e: dict(m) for e, m in ests.items()} for c, ests in old.items()}
-    seconds = {}
+    regression.measure_many(cases, tuple(names), say=lambda line: print(line, file=sys.stderr, flush=True))
     for case in cases:
-        t0 = time.perf_counter()
         figures = regression.measure(case, tuple(names))
-        seconds[case] = time.perf_counter() - t0
-        print(f"measured {case} in {seconds[case]:.1f} s", file=sys.stderr)
         for est, values in figures.items():
             before = old.get(case, {}).get(est, {})
             new.setdefault(case, {})[est] = {
-                metric: {"measured": round(v, 4), **{k: before.get(metric, regression.DEFAULT_MARGIN)[k]
-                                                     for k in ("rel", "abs_m")}}
+                metric: {"measured": round(v, 4), **margin_of(before.get(metric), margin)}
                 for metric, v in values.items()
             }
-    return new, seconds
+    return new
 
 
 def diff(old: dict, new: dict) -> tuple[list[str], int]:
@@ -72,7 +80,18 @@ def main(argv=None) -> int:
     p.add_argument("--cases", help="comma-separated subset of: " + ", ".join(regression.CASES))
     p.add_argument("--write", action="store_true", help="rewrite thresholds.toml")
     p.add_argument("--allow-looser", action="store_true", help="also write thresholds that get looser")
+    p.add_argument("--margin", help="REL,ABS_M: the margin of every entry measured (e.g. 0.02,0.005), "
+                                    "but those that state why they need their own")
     args = p.parse_args(argv)
+    margin = None
+    if args.margin:
+        try:
+            rel, abs_m = (float(x) for x in args.margin.split(","))
+        except ValueError:
+            p.error(f"--margin REL,ABS_M, e.g. 0.02,0.005 (got {args.margin!r})")
+        if not (0 <= rel < 1 and 0 <= abs_m < 1):
+            p.error(f"--margin {args.margin}: REL and ABS_M must be in [0, 1)")
+        margin = {"rel": rel, "abs_m": abs_m}
     cases = regression.CASES if not args.cases else [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in regression.CASES]
     if unknown:
@@ -81,9 +100,10 @@ def main(argv=None) -> int:
     for name, why in missing.items():
         print(f"skipping estimator {name}: {why} (its old entries are kept)", file=sys.stderr)
     old = regression.load()
-    new, seconds = remeasure(cases, names, old)
+    t0 = time.perf_counter()
+    new = remeasure(cases, names, old, margin)
     lines, looser = diff(old, new)
-    print(f"{len(lines)} change(s) to {regression.THRESHOLDS} (measuring took {sum(seconds.values()):.0f} s):")
+    print(f"{len(lines)} change(s) to {regression.THRESHOLDS} (measuring took {time.perf_counter() - t0:.0f} s):")
     print("\n".join(lines) if lines else "  none")
     if not args.write:
         print("dry run: nothing written (--write to rewrite the file)")

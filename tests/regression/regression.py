@@ -3,6 +3,7 @@ computed from the measured value and its stated margin, and how thresholds.toml 
 written. Used by test_regression.py and by scripts/update_thresholds.py alike."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -37,15 +38,25 @@ CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropo
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
 
-# Margins given to an entry when it is first measured; every entry then states its own.
-# Both estimators are deterministic on a seeded stream, so the margin only absorbs numeric
-# differences between platforms (BLAS, gtsam builds), not noise.
-DEFAULT_MARGIN = {"rel": 0.10, "abs_m": 0.02}
+# Margins given to an entry when it is first measured (or by update_thresholds.py --margin);
+# every entry then states its own. Both estimators are deterministic on a seeded stream and
+# refine's budget is work, not wall time, so the margin only absorbs numeric differences
+# between platforms, not noise. Measured with scripts/threshold_spread.py (every case, 239
+# figures): a rerun and 2 BLAS threads are bit-identical; the BLAS kernels and numpy SIMD
+# loops of an x86-64-v2 machine move a figure by at most 0.11 mm (sim:room's anchors, 1.1 %),
+# all others by under 1.3 um. 2 % + 5 mm is more than 40 times that; an entry that varies
+# more states a wider margin and its ``why``.
+DEFAULT_MARGIN = {"rel": 0.02, "abs_m": 0.005}
 
 
 def threshold(entry: dict) -> float:
     """threshold = measured * (1 + rel) + abs_m."""
     return entry["measured"] * (1.0 + entry["rel"]) + entry["abs_m"]
+
+
+def margin_text(entry: dict) -> str:
+    """'+2 % +5 mm', as the file's comments and the test's failures show it."""
+    return f"+{entry['rel'] * 100:g} % +{entry['abs_m'] * 1000:g} mm"
 
 
 def scored(metrics_entry: dict) -> dict[str, float]:
@@ -116,9 +127,16 @@ def load(path: Path = THRESHOLDS) -> dict:
 
 HEADER = """\
 # Regression thresholds: for every (source, estimator, metric) the value measured on the
-# reference run and the margin allowed above it:
+# reference run and the margin allowed above it, its own on every line:
 #
 #     threshold = measured * (1 + rel) + abs_m        (metres)
+#
+# The margin is 2 % + 5 mm unless a line says otherwise and why (``why = "..."``). It is what
+# determinism allows across platforms: the figures are deterministic (refine's budget is work,
+# not wall time); scripts/threshold_spread.py measured every case twice, with 2 BLAS threads,
+# and with an x86-64-v2 machine's BLAS kernels and numpy SIMD loops: the first two are
+# bit-identical, the third moves a figure by 0.11 mm at most (sim:room's anchors), under
+# 1.3 um everywhere else. The margin is not for noise: a figure that moves is a change.
 #
 # tests/regression/test_regression.py fails when a figure exceeds its threshold, or when an
 # importable estimator has no entry. Regenerate the measured values with
@@ -139,7 +157,8 @@ def dumps(cases: dict) -> str:
             lines.append(f"[cases.{_key(case)}.{_key(est)}]")
             for metric in [m for m in METRICS if m in cases[case][est]]:
                 e = cases[case][est][metric]
+                why = f", why = {json.dumps(e['why'])}" if e.get("why") else ""
                 lines.append(f"{metric} = {{ measured = {e['measured']:.4f}, rel = {e['rel']:g}, "
-                             f"abs_m = {e['abs_m']:g} }}  # threshold {threshold(e):.4f}")
+                             f"abs_m = {e['abs_m']:g}{why} }}  # threshold {threshold(e):.4f} ({margin_text(e)})")
             lines.append("")
     return "\n".join(lines)

@@ -66,7 +66,7 @@ def test_within_thresholds(case, est):
             failures.append(f"{metric} not measured (was {entry['measured']:.4f})")
         elif value > regression.threshold(entry):
             failures.append(f"{metric} = {value:.4f} > threshold {regression.threshold(entry):.4f} "
-                            f"(measured {entry['measured']:.4f}, +{entry['rel']:.0%} +{entry['abs_m']} m)")
+                            f"(measured {entry['measured']:.4f}, {regression.margin_text(entry)})")
     assert not failures, f"{est} on {case}: " + "; ".join(failures)
 
 
@@ -75,10 +75,22 @@ def test_threshold_formula():
 
 
 def test_threshold_file_round_trips(tmp_path):
-    cases = {"sim:nlos?seed=0": {"ekf": {"ate_final_m": {"measured": 0.1234, "rel": 0.1, "abs_m": 0.02}}}}
+    cases = {"sim:nlos?seed=0": {"ekf": {"ate_final_m": {"measured": 0.1234, "rel": 0.1, "abs_m": 0.02},
+                                         "ate_online_m": {"measured": 0.2, "rel": 0.05, "abs_m": 0.01,
+                                                          "why": "a gate's decision flips"}}}}
     p = tmp_path / "t.toml"
     p.write_text(regression.dumps(cases))
     assert regression.load(p) == cases
+    assert "# threshold 0.2200 (+5 % +10 mm)" in p.read_text()  # every line shows its margin
+
+
+def test_every_margin_is_the_default_or_says_why():
+    # the margins are what determinism allows (2 % + 5 mm); a wider one is a stated exception
+    loose = [f"{case} {est} {metric}" for case, ests in THRESHOLDS.items() for est, metrics in ests.items()
+             for metric, e in metrics.items()
+             if (e["rel"], e["abs_m"]) != (regression.DEFAULT_MARGIN["rel"], regression.DEFAULT_MARGIN["abs_m"])
+             and not e.get("why")]
+    assert not loose, f"{len(loose)} entries with a margin other than 2 % + 5 mm and no why, e.g. {loose[:3]}"
 
 
 def _update_script():
@@ -102,3 +114,14 @@ def test_update_script_flags_a_looser_threshold():
     assert looser == 1
     assert "LOOSER" in text and "tighter" in text and "new" in text and "removed" in text
     assert diff(old, old) == ([], 0)
+
+
+def test_update_script_margin_resets_all_but_the_stated_exceptions():
+    margin_of = _update_script().margin_of
+    tight = {"rel": 0.02, "abs_m": 0.005}
+    plain = {"measured": 0.5, "rel": 0.1, "abs_m": 0.02}
+    wide = {"measured": 0.5, "rel": 0.3, "abs_m": 0.05, "why": "heavy tails"}
+    assert margin_of(plain, tight) == tight
+    assert margin_of(wide, tight) == {"rel": 0.3, "abs_m": 0.05, "why": "heavy tails"}
+    assert margin_of(plain, None) == {"rel": 0.1, "abs_m": 0.02}  # without --margin, kept
+    assert margin_of(None, None) == regression.DEFAULT_MARGIN
