@@ -88,8 +88,12 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
         label = spec if isinstance(spec, str) else source.meta.name
         res = _compute(source, label, names, config, refine, progress, stream_hash, truth_warning,
                        on_event=bag.on_event if bag is not None else None)
+        bag_error = None
         if bag is not None:
-            res.files["bag"] = bag.finish(res.result)
+            try:
+                res.files["bag"] = bag.finish(res.result)
+            except RosamError as e:  # a full disk: the bag is dropped, the results still written
+                bag_error = e
             bag = None
         if folder is not None:
             try:
@@ -98,10 +102,12 @@ def run_pipeline(spec: str | Source, names: list[str], config: Config, out: str 
                     res.files.update(render(folder.path, res))
                 res.out = folder.commit()
             except OSError as e:  # a full disk, a quota: the old results stay, this run's are dropped
-                raise RosamError(f"cannot write results to {out}: {e.strerror or e}; "
-                                 "earlier results there are left as they were") from None
+                kept = "earlier results there are left as they were" if folder.had_results else "nothing was written"
+                raise RosamError(f"cannot write results to {out}: {e.strerror or e}; {kept}") from None
             res.files = {k: p if k == "bag" else res.out / p.name for k, p in res.files.items()}
             folder = None
+        if bag_error is not None:
+            raise RosamError(f"{bag_error}" + (f" (the results are in {res.out})" if res.out else ""))
         return res
     finally:
         if folder is not None:

@@ -45,9 +45,19 @@ class ResultsFolder:
             recover_leftovers(self.target)
             self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{os.getpid()}.", suffix=".tmp",
                                               dir=self.target.parent))
-            os.chmod(self.path, 0o777 & ~umask())  # mkdtemp makes it private; results are not
         except OSError as e:
             raise RosamError(f"cannot write results to {self.given}: {e.strerror or e}") from None
+        try:
+            os.chmod(self.path, 0o777 & ~umask())  # mkdtemp makes it private; results are not
+            probe_room(self.path)
+        except OSError as e:
+            self.abort()
+            raise RosamError(f"cannot write results to {self.given}: {e.strerror or e}; nothing was run") from None
+
+    @property
+    def had_results(self) -> bool:
+        """Earlier results are in place (a failed commit leaves them as they were)."""
+        return self.target.is_dir()
 
     def commit(self) -> Path:
         old = None
@@ -128,13 +138,28 @@ def _check_replaceable(target: Path) -> None:
                          "choose a new or empty folder")
 
 
+def probe_room(folder: Path, nbytes: int = 4096) -> None:
+    """Write and remove one block in ``folder``: a full disk (or quota) is found before a run,
+    not after it. A folder needs no data block on tmpfs, so making one proves nothing."""
+    fd, tmp = tempfile.mkstemp(prefix=".probe.", dir=folder)
+    try:
+        os.write(fd, b"\0" * nbytes)
+    finally:
+        os.close(fd)
+        os.unlink(tmp)
+
+
 def prepare_out_dir(out: str | Path) -> Path:
-    """A folder to write into directly (no staging), created if missing."""
+    """A folder to write into directly (no staging), created if missing, with room for a block."""
     p = Path(out)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RosamError(f"cannot create output folder {p}: {e.strerror}") from None
+    try:
+        probe_room(p)
+    except OSError as e:
+        raise RosamError(f"cannot write to output folder {p}: {e.strerror or e}; nothing was run") from None
     return p
 
 

@@ -50,6 +50,9 @@ class BagOut:
         self.target = check_name(target)
         if self.target.is_dir():
             raise RosamError(f"--bag-out {target} is a folder; give a file name ending in .mcap or .db3")
+        from rosam.results import probe_room
+
+        self.error: str | None = None  # why the bag was dropped part-way (a disk that filled)
         try:
             self.stage = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".tmp",
                                                dir=self.target.parent if str(self.target.parent) else "."))
@@ -57,7 +60,12 @@ class BagOut:
             raise RosamError(f"cannot write --bag-out {target}: {e.strerror or e}") from None
         plugin = StoragePlugin.MCAP if self.target.suffix == ".mcap" else StoragePlugin.SQLITE3
         self._writer = Writer(self.stage / "bag", version=8, storage_plugin=plugin)
-        self._writer.open()
+        try:
+            probe_room(self.stage)  # a full disk refuses the bag before the run, not after it
+            self._writer.open()
+        except OSError as e:
+            shutil.rmtree(self.stage, ignore_errors=True)
+            raise RosamError(f"cannot write --bag-out {target}: {e.strerror or e}; nothing was run") from None
         self.ts = typestore()
         self.msg = Messages(self.ts)
         self._conns: dict[str, Connection] = {}
@@ -67,17 +75,40 @@ class BagOut:
         self.counts: dict[str, int] = {}
 
     def _write(self, topic: str, msgtype: str, t: float, msg) -> None:
+        if self.error is not None:
+            raise self._dropped()
         if not t >= 0.0:
             self.skipped += 1
             return
-        conn = self._conns.get(topic)
-        if conn is None:
-            conn = self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts)
-        self._writer.write(conn, int(round(t * 1e9)), self.ts.serialize_cdr(msg, msgtype))
+        try:
+            conn = self._conns.get(topic)
+            if conn is None:
+                conn = self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts)
+            self._writer.write(conn, int(round(t * 1e9)), self.ts.serialize_cdr(msg, msgtype))
+        except OSError as e:  # rosbags' file objects name no file: say which one it was
+            raise self._fail(e) from None
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
+    def _fail(self, e: OSError) -> RosamError:
+        """The bag is dropped at once (its staging freed for the results), the run goes on."""
+        self.error = e.strerror or str(e)
+        self.abort()
+        return self._dropped()
+
+    def _dropped(self) -> RosamError:
+        return RosamError(f"cannot write --bag-out {self.target}: {self.error}; the bag was dropped")
+
     def on_event(self, ev, runs) -> None:
-        """The runner's callback: the event as input, then each new online pose."""
+        """The runner's callback: the event as input, then each new online pose. A bag that
+        could not be written stays dropped and ``finish`` says so: the run is not stopped."""
+        if self.error is not None:
+            return
+        try:
+            self._on_event(ev, runs)
+        except RosamError:
+            pass
+
+    def _on_event(self, ev, runs) -> None:
         self.input(ev)
         for k, (name, run) in enumerate(runs.items()):
             n = len(run.online)
@@ -134,12 +165,15 @@ class BagOut:
             if anchors:
                 self._write(f"/rosam/{name}/anchors", "visualization_msgs/msg/MarkerArray", t_end,
                             self.msg.anchors(t_end, anchors, name))
-        self._writer.close()
-        stored = next((p for p in (self.stage / "bag").iterdir() if p.suffix in SUFFIXES), None)
-        if stored is None:
-            self.abort()
-            raise RosamError(f"--bag-out {self.target}: rosbags wrote no storage file")
-        os.replace(stored, self.target)
+        try:
+            self._writer.close()
+            stored = next((p for p in (self.stage / "bag").iterdir() if p.suffix in SUFFIXES), None)
+            if stored is None:
+                self.abort()
+                raise RosamError(f"--bag-out {self.target}: rosbags wrote no storage file")
+            os.replace(stored, self.target)
+        except OSError as e:
+            raise self._fail(e) from None
         shutil.rmtree(self.stage, ignore_errors=True)
         return self.target
 
