@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rosam.core.errors import RosamError
+
 
 def run_bench(suite: str, estimators: list[str] | None = None, config=None, seeds: int | None = None,
               grid: dict[str, list] | None = None, scheduler: str = "processes", workers: int | None = None,
@@ -34,9 +36,20 @@ def run_bench(suite: str, estimators: list[str] | None = None, config=None, seed
     names = estimators or s.estimators or DEFAULT_ESTIMATORS
     tasks = expand(s, names, config or Config(), seeds, grid, time_limit_s)
     out_dir = prepare_out_dir(out) if out is not None else None
+    cache = Cache(out_dir)
     with Pool(scheduler, workers) as pool:
-        res = run_tasks(tasks, pool, Cache(out_dir), progress, task_fn or run_task)
+        res = run_tasks(tasks, pool, cache, progress, task_fn or run_task)
     if out_dir is not None:
         res.out = out_dir
-        res.files = write_outputs(out_dir, res, s.name)
+        kept = (f"the cache {cache.path} missed rows too ({cache.error}): a rerun runs them again"
+                if cache.error else f"the rows are in {cache.path}: a rerun into {out_dir} writes them "
+                "without running the tasks again")
+        try:
+            res.files = write_outputs(out_dir, res, s.name)
+        except OSError as e:  # a disk that filled: one line, naming the file
+            raise RosamError(f"cannot write {e.filename or out_dir}: {e.strerror or e}; {kept}") from None
+        if cache.error:
+            import sys
+            print(f"rosam: warning: cannot append to {cache.path} ({cache.error}): a rerun into {out_dir} "
+                  "runs the missing tasks again", file=sys.stderr)
     return res

@@ -23,6 +23,7 @@ class Cache:
     def __init__(self, folder: Path | None):
         self.path = folder / CACHE_NAME if folder is not None else None
         self.rows: dict[str, dict] = {}
+        self.error: str | None = None  # why the file stopped taking rows (a full disk)
         if self.path is not None and self.path.exists():
             self._load()
 
@@ -44,6 +45,9 @@ class Cache:
         if row.get("error"):
             return
         self.rows[key] = row
-        if self.path is not None:
-            with self.path.open("a") as f:
-                f.write(json.dumps({"key": key, "row": row}, allow_nan=True) + "\n")
+        if self.path is not None and self.error is None:
+            try:
+                with self.path.open("a") as f:
+                    f.write(json.dumps({"key": key, "row": row}, allow_nan=True) + "\n")
+            except OSError as e:  # the bench goes on; run_bench says the cache is incomplete
+                self.error = e.strerror or str(e)

@@ -51,14 +51,37 @@ def _cell(v) -> str:
     return str(v)
 
 
+def written(path: Path, write) -> Path:
+    """``write(tmp)`` into a temp file beside ``path``, renamed over it: a disk that fills
+    leaves no half file, and the error names the file (a file object's OSError names none)."""
+    import os
+    import tempfile
+
+    from rosam.core.files import umask
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.chmod(tmp, 0o666 & ~umask())
+        os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, str(path)) from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return path
+
+
 def write_csv(path: Path, rows: list[dict]) -> Path:
     cols, table = table_rows(rows)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in table:
-            w.writerow([_cell(r.get(c)) for c in cols])
-    return path
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for r in table:
+                w.writerow([_cell(r.get(c)) for c in cols])
+    return written(path, write)
 
 
 def family(spec: str) -> str:
@@ -160,14 +183,15 @@ def write_png(path: Path, rows: list[dict], title: str, metric: str = OBJECTIVE)
         ax.grid(True, which="both", alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return written(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    finally:
+        plt.close(fig)
 
 
 def write_outputs(out: Path, res, title: str) -> dict[str, Path]:
+    """bench.csv, bench.md, bench.png; an OSError names the file that could not be written."""
     files = {"csv": write_csv(out / "bench.csv", res.rows)}
-    (out / "bench.md").write_text(markdown(res, title))
-    files["md"] = out / "bench.md"
+    files["md"] = written(out / "bench.md", lambda tmp: tmp.write_text(markdown(res, title)))
     files["png"] = write_png(out / "bench.png", res.rows, f"rosam bench {title}: ATE online per estimator")
     return files
