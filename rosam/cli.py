@@ -63,6 +63,8 @@ def _run(args) -> int:
     # SIGTERM (a timeout, a scheduler) ends a run like Ctrl-C: what was read is kept and
     # written. `live` and `sim-device` install their own handlers over this one.
     signal.signal(signal.SIGTERM, _interrupt)
+    given = sys.stdout
+    watched = sys.stdout = _WatchedStdout(given)
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()  # here, so a full or closed stdout is reported, not lost at exit
@@ -76,12 +78,46 @@ def _run(args) -> int:
     except BrokenPipeError:
         return 0
     except OSError as e:
-        if e.filename is not None:
-            raise
-        # stdout on a full disk (/dev/full): whatever was written to files stays written
-        _stdout_lost()
-        print(f"rosam: error: cannot write to standard output: {e.strerror or e}", file=sys.stderr)
+        if watched.failed:
+            # stdout on a full disk (/dev/full): whatever was written to files stays written
+            _stdout_lost()
+            print(f"rosam: error: cannot write to standard output: {e.strerror or e}", file=sys.stderr)
+        else:
+            # a file no command turned into its own message (a file object's OSError names no
+            # file): still one line, never a traceback, and never blamed on stdout
+            where = f" {e.filename}" if e.filename is not None else ""
+            print(f"rosam: error: cannot write{where}: {e.strerror or e}", file=sys.stderr)
         return 2
+    finally:
+        if sys.stdout is watched:
+            sys.stdout = given
+
+
+class _WatchedStdout:
+    """stdout, noting when a write to it fails: an OSError names no file when it comes from a
+    file object (stdout, a bag, a CSV alike), so only this tells a full stdout from a full disk
+    elsewhere. Everything else is stdout's own."""
+
+    def __init__(self, f):
+        self._f = f
+        self.failed = False
+
+    def write(self, s):
+        try:
+            return self._f.write(s)
+        except OSError:
+            self.failed = True
+            raise
+
+    def flush(self):
+        try:
+            return self._f.flush()
+        except OSError:
+            self.failed = True
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
 
 
 def _stdout_lost() -> None:
