@@ -5,13 +5,10 @@ be started is one line at start. Live TUM files replace a planted symlink, never
 from __future__ import annotations
 
 import resource
-import signal
-import subprocess
-import sys
-import threading
 
 import numpy as np
 
+from live_record import live_recording, poses_after
 from rosam.core.trajectory import Trajectory
 from rosam.live.recording import RecordingWriter
 from rosam.live.config import LiveConfig
@@ -24,41 +21,15 @@ def _limit_file_size():
 
 
 def test_a_recording_that_fills_its_disk_stops_and_live_goes_on(tmp_path):
-    link = tmp_path / "uwb"
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "rosam", "sim-device", "--format", "dwm1001", "--scenario", "default?duration_s=80",
-         "--speed", "8", "--odom", "--link", str(link), "--wait-reader", "120", "--seed", "3"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    info = dict(sim.stdout.readline().strip().split(": ", 1) for _ in range(3))  # uwb:, odom:, start:
-    live = subprocess.Popen(
-        [sys.executable, "-m", "rosam", "live", "--port", info["uwb"], "--format", "dwm1001", "--estimator", "ekf",
-         "--odom-port", info["odom"], "--start-pose", info["start"], "--record", str(tmp_path / "run.jsonl"), "--duration", "600"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_limit_file_size)
-    got = {}
-    readers = [threading.Thread(target=lambda k=k, f=f: got.__setitem__(k, f.read()), daemon=True)
-               for k, f in (("out", live.stdout), ("err", live.stderr))]
-    for r in readers:
-        r.start()
-    try:
-        sim.communicate(timeout=600)  # the device's whole run, however slow the machine
-        live.send_signal(signal.SIGINT)
-        live.wait(timeout=300)
-        for r in readers:
-            r.join(timeout=60)
-    finally:
-        for p in (sim, live):
-            if p.poll() is None:
-                p.kill()
-    err, out = got["err"], got["out"]
+    live, out, err = live_recording(tmp_path, tmp_path / "run.jsonl", preexec_fn=_limit_file_size)
     assert "Traceback" not in err, err
     assert live.returncode == 2, err
     lines = err.splitlines()
     stopped = [i for i, m in enumerate(lines) if "recording" in m and "stopped after" in m]
     assert len(stopped) == 1, err
     assert (tmp_path / "run.jsonl").stat().st_size <= LIMIT
-    # estimation went on: poses after the recording stopped, up to the device's end
-    poses = [line for line in out.splitlines() if line.startswith("{")]
-    assert len(poses) > 300, err
+    # estimation went on past the recording's end
+    assert poses_after(out, tmp_path / "run.jsonl") >= 20, err
     tum = tmp_path / "run.ekf.tum"
     assert tum.stat().st_size > 0 and "trajectory written to" in err
 

@@ -9,16 +9,15 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
 
 from cli_helpers import one_line_error
 from cli_helpers import run_quiet as run
+from live_record import live_recording, poses_after
 
 SIM = "sim?duration_s=5"
 
@@ -83,15 +82,27 @@ def test_run_out_on_a_full_disk_never_starts(capsys, tmp_path):
         assert sorted(p.name for p in disk.iterdir()) == ["filler"]
 
 
-def test_bag_out_on_a_full_disk_is_one_line_and_the_results_are_written(capsys, tmp_path):
+def test_bag_out_on_a_full_disk_never_starts(capsys, tmp_path):
     with small_disk(tmp_path / "disk", "64k") as disk:
-        fill(disk, leave=4096)
-        rc, _, err = run(capsys, "run", SIM, "-e", "deadreckoning", "--out", tmp_path / "out",
+        fill(disk)
+        rc, out, err = run(capsys, "run", SIM, "-e", "deadreckoning", "--out", tmp_path / "out",
+                           "--bag-out", disk / "run.mcap")
+        one_line_error(rc, err, "No space left on device", str(disk / "run.mcap"), "nothing was run")
+        assert "standard output" not in err and out == ""
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]  # no half bag, no staging
+        assert not (tmp_path / "out").exists()
+
+
+def test_bag_out_on_a_disk_that_fills_drops_the_bag_and_writes_the_results(capsys, tmp_path):
+    with small_disk(tmp_path / "disk", "64k") as disk:
+        fill(disk, leave=8192)  # room for the start of the bag, not for 30 s of messages
+        rc, _, err = run(capsys, "run", "sim?duration_s=30", "-e", "deadreckoning", "--out", tmp_path / "out",
                          "--bag-out", disk / "run.mcap")
-        one_line_error(rc, err, "No space left on device", str(disk / "run.mcap"))
+        one_line_error(rc, err, "No space left on device", str(disk / "run.mcap"), "the bag was dropped",
+                       str(tmp_path / "out"))
         assert "standard output" not in err
         assert json.loads((tmp_path / "out" / "metrics.json").read_text())["estimators"]
-        assert sorted(p.name for p in disk.iterdir()) == ["filler"]  # no half bag, no staging
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]
 
 
 def test_stdout_on_a_full_disk_is_one_line_and_the_results_are_written(tmp_path):
@@ -117,47 +128,16 @@ def test_bench_out_on_a_full_disk_names_the_file_not_stdout(capsys, tmp_path):
         assert all(os.path.getsize(disk / "b" / n) == 0 or n == "cache.jsonl" for n in left), left
 
 
-def _live_onto(disk: Path, tmp_path: Path) -> tuple[subprocess.Popen, dict]:
-    """`rosam live --record` onto ``disk`` fed by a sim-device run at 8x, to its end, then SIGINT."""
-    env = dict(os.environ, TMPDIR=str(tmp_path / "spare"))  # where TUM files go when their disk is full
-    (tmp_path / "spare").mkdir()
-    link = tmp_path / "uwb"
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "rosam", "sim-device", "--format", "dwm1001", "--scenario", "default?duration_s=80",
-         "--speed", "8", "--odom", "--link", str(link), "--wait-reader", "120", "--seed", "3"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    info = dict(sim.stdout.readline().strip().split(": ", 1) for _ in range(3))  # uwb:, odom:, start:
-    live = subprocess.Popen(
-        [sys.executable, "-m", "rosam", "live", "--port", info["uwb"], "--format", "dwm1001", "--estimator", "ekf",
-         "--odom-port", info["odom"], "--start-pose", info["start"], "--record", str(disk / "run.jsonl"),
-         "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    got: dict[str, str] = {}
-    readers = [threading.Thread(target=lambda k=k, f=f: got.__setitem__(k, f.read()), daemon=True)
-               for k, f in (("out", live.stdout), ("err", live.stderr))]
-    for r in readers:
-        r.start()
-    try:
-        sim.communicate(timeout=600)  # the device's whole run, however slow the machine
-        live.send_signal(signal.SIGINT)
-        live.wait(timeout=300)
-        for r in readers:
-            r.join(timeout=60)
-    finally:
-        for p in (sim, live):
-            if p.poll() is None:
-                p.kill()
-    return live, got
-
-
 def test_live_record_onto_a_disk_that_fills(tmp_path):
+    (tmp_path / "spare").mkdir()
     with small_disk(tmp_path / "disk", "64k") as disk:
-        live, got = _live_onto(disk, tmp_path)
-        err, out = got["err"], got["out"]
+        live, out, err = live_recording(tmp_path, disk / "run.jsonl",
+                                        env={"TMPDIR": str(tmp_path / "spare")})  # where TUM files go then
         assert "Traceback" not in err, err
         assert live.returncode == 2, err
         assert [m for m in err.splitlines() if "stopped after" in m and "No space left on device" in m], err
-        # estimation went on to the device's end, and the trajectory is written where there was room
-        assert len([line for line in out.splitlines() if line.startswith("{")]) > 300, err
+        # estimation went on past the recording, and the trajectory is written where there was room
+        assert poses_after(out, disk / "run.jsonl") >= 20, err
         assert f"cannot write {disk / 'run.ekf.tum'}: No space left on device" in err
         spare = tmp_path / "spare" / "run.ekf.tum"
         assert f"trajectory written to {spare}" in err and spare.stat().st_size > 0
@@ -167,3 +147,34 @@ def test_live_record_onto_a_disk_that_fills(tmp_path):
                            capture_output=True, text=True, timeout=600)
     assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
     assert (tmp_path / "replay" / "metrics.json").is_file()
+
+
+def test_bench_on_a_disk_that_fills_names_the_file_and_keeps_its_cache(capsys, tmp_path):
+    suite = tmp_path / "suite.toml"
+    suite.write_text('sources = ["sim:default?duration_s=5"]\nestimators = ["deadreckoning", "ekf"]\n')
+    with small_disk(tmp_path / "disk", "64k") as disk:
+        fill(disk, leave=12288)  # the cache's rows and bench.csv fit, the plot does not
+        rc, out, err = run(capsys, "bench", suite, "--out", disk / "b", "--workers", "1")
+        one_line_error(rc, err, "No space left on device", str(disk / "b"), "rerun")
+        assert "standard output" not in err
+        left = sorted(p.name for p in (disk / "b").iterdir())
+        assert not [n for n in left if n.startswith(".")], left  # no half file
+        (disk / "filler").unlink()  # room again: the rerun writes the results from the cache
+        rc, out, err = run(capsys, "bench", suite, "--out", disk / "b", "--workers", "1")
+        assert rc == 0 and "2 cached, 0 run" in out, (out, err)
+        assert {"bench.csv", "bench.md", "bench.png"} <= {p.name for p in (disk / "b").iterdir()}
+
+
+def test_batches_left_at_the_stop_are_not_said_to_be_in_a_recording_that_stopped():
+    import queue
+
+    from rosam.live.loop import _drain
+
+    q: queue.Queue = queue.Queue()
+    for k in range(3):
+        q.put(k)
+    said: list[str] = []
+    bank = type("Bank", (), {"estimators": None})()
+    decoder = type("Decoder", (), {"anchors_at_start": None})()  # not started: nothing can be estimated
+    _drain(q, bank, decoder, said.append, "the recording had stopped before them")
+    assert said == ["stopped with 3 received batch(es) not estimated (the recording had stopped before them)"]

@@ -339,7 +339,8 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
     finally:
         ports.close()
         ingest.finish()
-        _drain(q, bank, decoder, log)
+        _drain(q, bank, decoder, log, "no recording keeps them" if recorder is None else
+               "the recording had stopped before them" if recorder.failed else "they are in the recording")
         if recorder is not None:
             recorder.close()
             if recorder.failed:
@@ -371,7 +372,7 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
         bank.feed(batch)
 
 
-def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float = 0.8) -> None:
+def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, where: str, budget_s: float = 0.8) -> None:
     """What arrived before the stop is still estimated (so the poses match a replay of the
     recording), within a time budget that keeps the stop prompt."""
     end, left = now() + budget_s, 0
@@ -387,7 +388,7 @@ def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float 
             bank.start(decoder.anchors_at_start)
         bank.feed(batch)
     if left:
-        log(f"stopped with {left} received batch(es) not estimated (they are in the recording)")
+        log(f"stopped with {left} received batch(es) not estimated ({where})")
 
 
 def check_options(opts: LiveOptions) -> None:
