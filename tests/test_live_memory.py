@@ -98,3 +98,122 @@ def test_live_bank_holds_a_bounded_number_of_rows_however_long_the_run():
     assert written == {}
     assert len(sm.final_trajectory().t) >= n_odometry  # every odometry time, read back from disk
     assert len(ekf.final_trajectory().t) >= n_odometry - 1
+
+
+def test_live_scale_rows_keep_one_buffer_however_often_they_are_cut():
+    # The scale fit's bounded history (2 x scale_history rows, cut to the newest half) lived in a
+    # new array after every cut and grew by doubling past its bound: RSS steps on a live run.
+    # On a live source it is now one buffer at its bound from the start, cut in place.
+    src, events = _events()
+    config = Config()
+    config.rosam.range.scale_history = 100
+    ctx = EstimatorContext(start_pose=src.meta.start_pose, known_anchors=tuple(src.meta.known_anchors), finite=False)
+    est = make_estimator("rosam", config, ctx)
+    rows = est.window.scale._rows
+    buffer, cuts, before = rows._a, 0, 0
+    for ev in events:
+        est.process(ev)
+        cuts += len(rows) < before
+        before = len(rows)
+        assert rows._a is buffer and len(rows) <= 2 * 100 + 1
+    assert cuts >= 3  # cut often, never reallocated
+
+
+def test_rows_keep_last_keeps_the_newest_in_order():
+    from rosam.smoother.rows import Rows
+
+    r = Rows(2, 4)
+    for i in range(9):
+        r.append((i, -i))
+    buffer = r._a
+    r.keep_last(3)
+    np.testing.assert_array_equal(r.array(), [[6, -6], [7, -7], [8, -8]])
+    assert r._a is buffer
+    r.reserve(64)
+    np.testing.assert_array_equal(r.array(), [[6, -6], [7, -7], [8, -8]])
+    assert len(r._a) == 64
+
+
+def _normal_inputs(n_rows: int, seed: int = 5):
+    rng = np.random.default_rng(seed)
+    J, M = 4, 2
+    j, m = rng.integers(0, J, n_rows), rng.integers(0, M, n_rows)
+    x = np.concatenate([rng.uniform(-10, 10, 2 * J), [1.05, 0.97], [0.1, -0.2]])
+    px, py = rng.uniform(-10, 10, n_rows), rng.uniform(-10, 10, n_rows)
+    z, sig = rng.uniform(1, 15, n_rows), rng.uniform(0.05, 0.5, n_rows)
+    cols = np.column_stack([2 * j, 2 * j + 1, 2 * J + m, 2 * J + M + m])
+    return x, cols, j, m, J, M, px, py, z, sig, rng.random(n_rows) > 0.1
+
+
+def test_scale_normal_equations_are_summed_in_bounded_memory_to_the_same_bits():
+    import tracemalloc
+
+    from rosam.smoother.config import SmootherConfig
+    from rosam.smoother.refine import robust_weights
+    from rosam.smoother.scale import ScaleFit
+
+    fit = ScaleFit(SmootherConfig(), None, None)
+    args = _normal_inputs(40_000)  # scale_history's bound: 2 x 20,000 rows
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        H, g = fit._normal(*args)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert peak < 6e6, f"{peak / 1e6:.1f} MB of temporaries for 40k rows (25 MB when summed at once)"
+    # the one-bincount sums it replaced, to the last bit
+    x, cols, j, m, J, M, px, py, z, sig, use = args
+    n = 2 * J + 2 * M
+    ex, ey = x[2 * j] - px, x[2 * j + 1] - py
+    s, b = x[2 * J + m], x[2 * J + M + m]
+    d = np.maximum(np.hypot(ex, ey), 1e-9)
+    res = (s * d + b - z) / sig
+    r = fit.cfg.range
+    w = robust_weights(res, r.robust_kernel, r.robust_k) * use
+    V = np.column_stack([s * ex / d, s * ey / d, d, np.ones_like(d)]) / sig[:, None]
+    idx = (cols[:, :, None] * n + cols[:, None, :]).ravel()
+    H0 = np.bincount(idx, (w[:, None, None] * V[:, :, None] * V[:, None, :]).ravel(), minlength=n * n).reshape(n, n)
+    g0 = np.bincount(cols.ravel(), (w[:, None] * V * res[:, None]).ravel(), minlength=n)
+    assert np.array_equal(H, H0) and np.array_equal(g, g0)
+
+
+HEAP_PROBE = """
+import ctypes, sys
+import numpy as np
+from rosam.live.heap import return_freed_memory
+class Mallinfo2(ctypes.Structure):
+    _fields_ = [(k, ctypes.c_size_t) for k in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = Mallinfo2
+if sys.argv[1] == "fixed":
+    assert return_freed_memory()
+before = libc.mallinfo2().arena
+for _ in range(3):  # a fit's temporaries, allocated and freed again and again
+    a = np.ones(1_000_000)  # 8 MB
+    del a
+print(libc.mallinfo2().arena - before)  # what the heap kept of them
+"""
+
+
+def test_live_gives_freed_temporaries_back(tmp_path):
+    # glibc raises its mmap threshold to a freed block's size, so the next 8 MB blocks come from
+    # its heap, which keeps them (counted by mallinfo2, not by timing or RSS); rosam live fixes
+    # the thresholds (rosam.live.heap) and the heap stays small.
+    import subprocess
+    import sys
+
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6").mallinfo2
+    except (OSError, AttributeError):
+        pytest.skip("no glibc with mallinfo2 (>= 2.33): the thresholds are glibc's")
+    heap = {}
+    for mode in ("dynamic", "fixed"):
+        p = subprocess.run([sys.executable, "-c", HEAP_PROBE, mode], capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        heap[mode] = int(p.stdout.split()[-1])
+    if heap["dynamic"] < 8e6:
+        pytest.skip(f"this glibc keeps no freed 8 MB block in its heap ({heap})")
+    assert heap["fixed"] < 1e6, heap

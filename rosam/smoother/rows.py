@@ -45,6 +45,22 @@ class Rows:
         """The filled rows (a view)."""
         return self._a[: self._n]
 
+    def keep_last(self, n: int) -> None:
+        """Only the newest ``n`` rows stay, moved to the front of the same buffer: a bounded
+        history reuses its memory instead of allocating a new one each time it is cut."""
+        if n < self._n:
+            self._a[:n] = self._a[self._n - n: self._n].copy()
+            self._n = n
+
+    def reserve(self, capacity: int) -> None:
+        """Room for ``capacity`` rows now, its pages written (numpy's zeros are untouched pages
+        the kernel maps on first write, so RSS would still rise row by row)."""
+        if capacity > len(self._a):
+            grown = np.empty((capacity, self._a.shape[1]))
+            grown.fill(0.0)
+            grown[: self._n] = self._a[: self._n]
+            self._a = grown
+
     def copy(self) -> "Rows":
         c = Rows(self._a.shape[1], len(self._a))
         c._a[: self._n] = self._a[: self._n]

@@ -20,6 +20,7 @@ from .refine import robust_weights
 from .rows import Rows
 
 _COLS = 7  # k, offset x, offset y, z, sigma, anchor index, calibration index
+NORMAL_ROWS = 1024  # rows summed at a time: 128 kB a temporary (see _normal)
 
 
 class ScaleFit:
@@ -38,10 +39,12 @@ class ScaleFit:
         self._rows.append((rec.k, rec.offset[0], rec.offset[1], rec.z, rec.sigma, an.index[rec.anchor], m))
         cap = self.cfg.range.scale_history
         if len(self._rows) > 2 * cap:  # bounded on a live source: the latest cap rows stay
-            keep = self._rows.array()[-cap:].copy()
-            self._rows = Rows(_COLS, 2 * cap + 1)
-            for row in keep:
-                self._rows.append(row)
+            self._rows.keep_last(cap)
+
+    def reserve(self) -> None:
+        """A live source: the rows' whole bound (2 x scale_history + 1) at once, so memory does
+        not step up as they fill over the first hour and stays put once they are cut."""
+        self._rows.reserve(2 * self.cfg.range.scale_history + 1)
 
     def due(self) -> bool:
         """Called every cov_every updates: whether to re-fit now (backing off once settled)."""
@@ -127,7 +130,12 @@ class ScaleFit:
         return True
 
     def _normal(self, x, cols, j, m, J, M, px, py, z, sig, use):
-        """Gauss-Newton normal equations of the robust range cost (rows ``use``)."""
+        """Gauss-Newton normal equations of the robust range cost (rows ``use``).
+
+        Summed NORMAL_ROWS rows at a time: the per-row 4 x 4 blocks of all 40k rows at once
+        were 25 MB of temporaries, which glibc then kept from the OS for minutes (the live
+        soak's steps of +4-9 MB). np.add.at adds in row order, as one bincount over every row
+        did, so the sums are the same to the last bit."""
         n = 2 * J + 2 * M
         ax, ay = x[2 * j], x[2 * j + 1]
         s, b = x[2 * J + m], x[2 * J + M + m]
@@ -137,7 +145,10 @@ class ScaleFit:
         rr = self.cfg.range
         w = robust_weights(res, rr.robust_kernel, rr.robust_k) * use
         V = np.column_stack([s * ex / d, s * ey / d, d, np.ones_like(d)]) / sig[:, None]
-        idx = (cols[:, :, None] * n + cols[:, None, :]).ravel()
-        H = np.bincount(idx, (w[:, None, None] * V[:, :, None] * V[:, None, :]).ravel(), minlength=n * n).reshape(n, n)
-        g = np.bincount(cols.ravel(), (w[:, None] * V * res[:, None]).ravel(), minlength=n)
-        return H, g
+        H, g = np.zeros(n * n), np.zeros(n)
+        for a in range(0, len(z), NORMAL_ROWS):
+            c, wa, Va, ra = cols[a:a + NORMAL_ROWS], w[a:a + NORMAL_ROWS], V[a:a + NORMAL_ROWS], res[a:a + NORMAL_ROWS]
+            np.add.at(H, (c[:, :, None] * n + c[:, None, :]).ravel(),
+                      (wa[:, None, None] * Va[:, :, None] * Va[:, None, :]).ravel())
+            np.add.at(g, c.ravel(), (wa[:, None] * Va * ra[:, None]).ravel())
+        return H.reshape(n, n), g

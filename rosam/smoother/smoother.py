@@ -61,6 +61,8 @@ class Smoother:
         self.ranges = RangeFactors(self.anchors, cfg.range.robust_kernel, cfg.range.robust_k)
         self.hold = CalibrationHold(cfg, self.stats)
         self.window = Window(cfg, self.track, self.anchors, self.ranges, self.hold, self._error, self.stats)
+        if not context.finite:
+            self.window.scale.reserve()  # live: the scale's bounded rows in memory from the start
         self.start_hold = StartHold(cfg, known, self.stats) if context.start_pose is None and len(known) >= 3 else None
         self.startup = Startup(cfg, self.track, self.anchors, self.log, self.ranges, self.hold, self._error,
                                self.stats, heading_known=self.start_hold is None,
