@@ -119,6 +119,9 @@ def main(args) -> int:
     except BaseException:
         ports.close()
         raise
+    from rosam.live.heap import return_freed_memory
+
+    return_freed_memory()  # a run of days: freed temporaries go back to the OS (rosam.live.heap)
     bank = run_live(opts, config, stop, ports=ports)
     return 2 if bank.failures else 0  # the recording or a TUM file could not be written
 
