@@ -66,6 +66,41 @@ def devices(link: Path, stop: threading.Event, segment_s: float) -> None:
         stop.wait(2.0)
 
 
+class Lag:
+    """How far behind the device live's poses are: a pose's stamp is its batch's arrival
+    (time.monotonic() in live), so now minus the newest stamp is the backlog's age, which a
+    busy machine makes grow (the queue of batches not yet estimated holds that memory)."""
+
+    def __init__(self):
+        self.worst = 0.0
+        self.poses = 0
+
+    def read(self, stdout) -> None:
+        for line in stdout:
+            if line.startswith(b"{"):
+                try:
+                    t = float(line.split(b'"t": ', 1)[1].split(b",", 1)[0])
+                except (IndexError, ValueError):
+                    continue
+                self.poses += 1
+                self.worst = max(self.worst, time.monotonic() - t)
+
+    def summary(self) -> str:
+        worst, self.worst = self.worst, 0.0
+        return f"poses {self.poses}, worst lag {worst:.1f} s"
+
+
+def anon_file(pid: int) -> str:
+    """RSS split into anonymous (heap) and file-backed pages, from /proc."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return "-"
+    kb = {k: int(v.split()[0]) for k, v in (line.split(":", 1) for line in status.splitlines())
+          if k in ("RssAnon", "RssFile")}
+    return f"anon {kb.get('RssAnon', 0) / 1e3:.1f} MB, file {kb.get('RssFile', 0) / 1e3:.1f} MB"
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -96,8 +131,10 @@ def main() -> int:
     with open(err_path, "w") as err:
         live = rosam("live", "--port", link, "--format", "dwm1001", "--estimator", "rosam,ekf",
                      "--odom-port", f"udp:{udp}", "--record", tmp / "run.jsonl", "--tum-dir", tmp,
-                     stdout=subprocess.DEVNULL, stderr=err, preexec_fn=limited)
+                     stdout=subprocess.PIPE, stderr=err, preexec_fn=limited)
     proc = psutil.Process(live.pid)
+    lag = Lag()
+    threading.Thread(target=lag.read, args=(live.stdout,), daemon=True).start()
     samples: list[tuple[float, float]] = []
     t0 = time.monotonic()
     print(f"soak: {args.minutes:g} min of rosam live with faults, RSS every {args.every:g} s; files in {tmp}",
@@ -107,7 +144,8 @@ def main() -> int:
             time.sleep(min(args.every, args.minutes * 60 - elapsed))
             rss = proc.memory_info().rss / 1e6
             samples.append((time.monotonic() - t0, rss))
-            print(f"soak: {samples[-1][0] / 60:5.1f} min  RSS {rss:7.1f} MB", flush=True)
+            print(f"soak: {samples[-1][0] / 60:5.1f} min  RSS {rss:7.1f} MB  ({anon_file(live.pid)}; "
+                  f"{lag.summary()}; load {os.getloadavg()[0]:.1f})", flush=True)
     finally:
         stop.set()
         if live.poll() is None:
