@@ -142,7 +142,8 @@ class LatencyRing:
     estimators: most of the soak's RSS rise.)"""
 
     def __init__(self, size: int):
-        self._a = np.zeros(max(int(size), 1))
+        self._a = np.empty(max(int(size), 1))
+        self._a.fill(0.0)  # written now: numpy's zeros are pages the kernel maps as they are first written
         self._n = 0  # samples appended in all
 
     def append(self, x: float) -> None:
