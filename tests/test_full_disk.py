@@ -178,3 +178,14 @@ def test_batches_left_at_the_stop_are_not_said_to_be_in_a_recording_that_stopped
     decoder = type("Decoder", (), {"anchors_at_start": None})()  # not started: nothing can be estimated
     _drain(q, bank, decoder, said.append, "the recording had stopped before them")
     assert said == ["stopped with 3 received batch(es) not estimated (the recording had stopped before them)"]
+
+
+def test_a_bench_or_tune_file_on_a_full_disk_names_itself_and_leaves_no_half_file(tmp_path):
+    from rosam.bench.report import written
+
+    with small_disk(tmp_path / "disk", "64k") as disk:
+        fill(disk, leave=4096)
+        with pytest.raises(OSError) as e:
+            written(disk / "tune.md", lambda tmp: tmp.write_text("x" * 100_000))
+        assert e.value.filename == str(disk / "tune.md") and "No space left" in e.value.strerror
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]

@@ -7,6 +7,7 @@ import math
 import tomllib
 from pathlib import Path
 
+from rosam.bench.report import written
 from rosam.bench.suites import nested
 
 
@@ -44,12 +45,14 @@ def summary_lines(res, train: list[str], estimator: str) -> list[str]:
 
 def write_trials_csv(path: Path, res) -> Path:
     keys = [p.key for p in res.params]
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["trial", *keys, res.objective, "state"])
-        for t in res.trials:
-            w.writerow([t["number"], *(repr(t["params"][k]) for k in keys), repr(t["value"]), t["state"]])
-    return path
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["trial", *keys, res.objective, "state"])
+            for t in res.trials:
+                w.writerow([t["number"], *(repr(t["params"][k]) for k in keys), repr(t["value"]), t["state"]])
+    return written(path, write)
 
 
 def write_md(path: Path, res, train: list[str], estimator: str) -> Path:
@@ -65,12 +68,15 @@ def write_md(path: Path, res, train: list[str], estimator: str) -> Path:
         lines.append(f"| {t['number']} | " + " | ".join(f"{t['params'][k]:.4g}" if isinstance(t['params'][k], float)
                                                     else str(t['params'][k]) for k in keys)
                      + f" | {_fmt(t['value'])} |")
-    path.write_text("\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    written(path, lambda tmp: tmp.write_text(text))
     return path
 
 
 def write_outputs(out: Path, res, train: list[str], estimator: str, base_path: str | None) -> dict[str, Path]:
     header = summary_lines(res, train, estimator)
-    (out / "best.toml").write_text(best_toml(res, base_path, ["rosam tune: the best setting found", *header]))
-    return {"toml": out / "best.toml", "csv": write_trials_csv(out / "trials.csv", res),
+    """best.toml, trials.csv, tune.md, each whole or not at all; an OSError names its file."""
+    text = best_toml(res, base_path, ["rosam tune: the best setting found", *header])
+    return {"toml": written(out / "best.toml", lambda tmp: tmp.write_text(text)),
+            "csv": write_trials_csv(out / "trials.csv", res),
             "md": write_md(out / "tune.md", res, train, estimator)}

@@ -46,7 +46,11 @@ def main(args) -> int:
     out = prepare_out_dir(args.out or Path("results") / f"tune_{time.strftime('%Y-%m-%d_%H%M%S')}")
     res = tune(args.sources, names[0], params, args.trials, base, args.validate, args.scheduler,
                args.workers, args.seeds or 1, args.objective, args.sampler_seed, progress=not args.no_progress)
-    files = write_outputs(out, res, args.sources, names[0], args.config)
-    print("\n".join(summary_lines(res, args.sources, names[0])))
+    print("\n".join(summary_lines(res, args.sources, names[0])))  # first: a full disk must not lose it
+    try:
+        files = write_outputs(out, res, args.sources, names[0], args.config)
+    except OSError as e:
+        raise RosamError(f"cannot write {e.filename or out}: {e.strerror or e}; the best setting is printed "
+                         "above") from None
     print(f"results in {out}/; use the best setting with: --config {files['toml']}")
     return 0
