@@ -142,7 +142,8 @@ class LatencyRing:
     estimators: most of the soak's RSS rise.)"""
 
     def __init__(self, size: int):
-        self._a = np.zeros(max(int(size), 1))
+        self._a = np.empty(max(int(size), 1))
+        self._a.fill(0.0)  # written now: numpy's zeros are pages the kernel maps as they are first written
         self._n = 0  # samples appended in all
 
     def append(self, x: float) -> None:
@@ -339,7 +340,8 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
     finally:
         ports.close()
         ingest.finish()
-        _drain(q, bank, decoder, log)
+        _drain(q, bank, decoder, log, "no recording keeps them" if recorder is None else
+               "the recording had stopped before them" if recorder.failed else "they are in the recording")
         if recorder is not None:
             recorder.close()
             if recorder.failed:
@@ -371,7 +373,7 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
         bank.feed(batch)
 
 
-def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float = 0.8) -> None:
+def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, where: str, budget_s: float = 0.8) -> None:
     """What arrived before the stop is still estimated (so the poses match a replay of the
     recording), within a time budget that keeps the stop prompt."""
     end, left = now() + budget_s, 0
@@ -387,7 +389,7 @@ def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float 
             bank.start(decoder.anchors_at_start)
         bank.feed(batch)
     if left:
-        log(f"stopped with {left} received batch(es) not estimated (they are in the recording)")
+        log(f"stopped with {left} received batch(es) not estimated ({where})")
 
 
 def check_options(opts: LiveOptions) -> None:
