@@ -3,8 +3,10 @@ on stdout, per estimator, at 4 anchors x 20 Hz (the seed's sim through a virtual
 
     .venv/bin/python scripts/bench_live_latency.py [--format csv] [--seconds 30]
 
-Each estimator runs alone (the latency a user of one estimator sees), then both together
-(the second one printed waits for the first). Target: p99 <= 20 ms.
+Each estimator runs alone (the latency a user of one estimator sees), then both together.
+Target: p99 <= 20 ms. ``on_device`` is the one harness that plays a source through the
+virtual device into `rosam live`'s loop (scripts/bench_range_only.py and bench_speed.py use
+it too).
 """
 from __future__ import annotations
 
@@ -23,12 +25,20 @@ from rosam.live.simdevice import DeviceOptions, SimDevice
 from rosam.sources import open_source
 
 
-def bench(names, fmt, seconds, config):
-    src = open_source(f"sim:default?duration_s={seconds}", config)
+def on_device(spec: str, names: list[str], fmt: str, config, as_user: bool = False, odometry: bool = True,
+              keep_poses: bool = False):
+    """(the live run's EstimatorBank, the device): ``spec`` written in real time by the
+    virtual device in format ``fmt`` and read by `rosam live`'s loop until the device ends.
+    ``as_user``: started as a user would (no start pose; the anchors only from the device's
+    lines, so dwm1001 only); else given the source's start pose and, for formats that do not
+    carry them, the anchors as an anchors file would. ``keep_poses``: the poses kept in
+    ``bank.poses`` rather than printed (then no latencies are measured)."""
+    src = open_source(spec, config)
     link = Path(tempfile.mkdtemp(prefix="rosam-bench-")) / "uwb"
-    dev = SimDevice(src, DeviceOptions(fmt, wait_reader_s=30.0), link, link.with_name("odom"), log=lambda m: None)
-    # dwm1001 lines carry the anchor positions; other formats get them as an anchors file would
-    anchors = [KnownAnchor(dev.ids[k], x, y, 0.05) for k, (x, y) in dev.anchor_xy.items()] if fmt != "dwm1001" else []
+    dev = SimDevice(src, DeviceOptions(fmt, wait_reader_s=30.0), link, link.with_name("odom") if odometry else None,
+                    log=lambda m: None)
+    anchors = [] if as_user or fmt == "dwm1001" else \
+        [KnownAnchor(dev.ids[k], x, y, 0.05) for k, (x, y) in dev.anchor_xy.items() if k in dev.ids]
     stop = threading.Event()
 
     def device():
@@ -37,11 +47,22 @@ def bench(names, fmt, seconds, config):
 
     threading.Thread(target=device, daemon=True).start()
     opts = LiveOptions(port=str(link), device_format=fmt, estimators=names, anchors=anchors,
-                       odom_port=str(dev.odom.link), start_pose=src.meta.start_pose, tum_dir=str(link.parent))
+                       odom_port=str(dev.odom.link) if dev.odom else None,
+                       start_pose=None if as_user else src.meta.start_pose, tum_dir=str(link.parent))
     with open(os.devnull, "w") as out, open(os.devnull, "w") as err:
-        bank = run_live(opts, config, stop, out=out, err=err)
+        bank = run_live(opts, config, stop, out=None if keep_poses else out, err=err)
     dev.close()
-    return bank.latencies
+    return bank, dev
+
+
+def latency_ms(bank) -> dict[str, dict]:
+    """Per estimator: poses, median, p99 and max line-to-pose latency (ms)."""
+    out = {}
+    for n, ring in bank.latencies.items():
+        ms = np.asarray(ring.values()) * 1e3
+        out[n] = {"poses": int(len(ms)), "median": float(np.median(ms)) if len(ms) else None,
+                  "p99": float(np.percentile(ms, 99)) if len(ms) else None, "max": float(ms.max()) if len(ms) else None}
+    return out
 
 
 def main():
@@ -57,11 +78,10 @@ def main():
         except Exception as e:  # noqa: BLE001
             print(f"{'+'.join(names)}: skipped ({e})")
             continue
-        lat = bench(names, args.format, args.seconds, config)
-        for n, v in lat.items():
-            ms = np.asarray(v) * 1e3
-            print(f"{'+'.join(names):>10} {n:>6}: {len(ms)} poses, median {np.median(ms):.2f} ms, "
-                  f"p99 {np.percentile(ms, 99):.2f} ms, max {ms.max():.2f} ms")
+        bank, _ = on_device(f"sim:default?duration_s={args.seconds}", names, args.format, config)
+        for n, v in latency_ms(bank).items():
+            print(f"{'+'.join(names):>10} {n:>6}: {v['poses']} poses, median {v['median']:.2f} ms, "
+                  f"p99 {v['p99']:.2f} ms, max {v['max']:.2f} ms")
 
 
 if __name__ == "__main__":

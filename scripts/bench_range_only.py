@@ -13,8 +13,7 @@ and a pose that trails the tag counts. Live runs take the scenario's duration in
 from __future__ import annotations
 
 import argparse
-import tempfile
-import threading
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,8 @@ from rosam.core.source import GroundTruth
 from rosam.core.trajectory import Trajectory
 from rosam.metrics import Rigid2D, position_errors
 from rosam.pipeline import run_pipeline
-from rosam.sources import open_source
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_live_latency beside it
 
 NAMES = ["rosam", "ekf"]
 
@@ -41,25 +41,10 @@ def run_path(spec: str, config) -> dict[str, tuple]:
 
 
 def live_path(spec: str, config, fmt: str = "dwm1001") -> dict[str, tuple]:
-    from rosam.live.loop import LiveOptions, run_live
-    from rosam.live.simdevice import DeviceOptions, SimDevice
+    from bench_live_latency import on_device  # the one virtual-device harness, beside this script
 
-    src = open_source(spec, config)
-    link = Path(tempfile.mkdtemp(prefix="rosam-range-only-")) / "uwb"
-    dev = SimDevice(src, DeviceOptions(fmt, wait_reader_s=30.0), link, log=lambda m: None)
-    done = threading.Event()
-
-    def device():
-        dev.run()
-        done.set()
-
-    threading.Thread(target=device, daemon=True).start()
     # As a user would start it: no start pose, the anchors from the device's lines.
-    opts = LiveOptions(port=str(link), device_format=fmt, estimators=NAMES, tum_dir=str(link.parent))
-    stop = threading.Event()
-    threading.Thread(target=lambda: (done.wait(), stop.set()), daemon=True).start()
-    bank = run_live(opts, config, stop, out=None, err=open("/dev/null", "w"))
-    dev.close()
+    bank, dev = on_device(spec, NAMES, fmt, config, as_user=True, odometry=False, keep_poses=True)
     gt = GroundTruth(trajectory=dev.ground_truth_on_live_clock())
     out = {}
     for n in NAMES:
