@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats
+from rosam.core.estimator import Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.noise_scale import NoiseScale
 from rosam.core.range_noise import AdaptiveRangeSigma
@@ -42,6 +42,7 @@ from .median import MedianPrefilter
 from .models import range_model
 from .prediction import Prediction
 from .range_calibration import RangeCalibrationState
+from .snapshot import AnchorSnapshot
 from .start import Start, StartHold, start_sigmas
 
 ROBOT = 5  # x, y, theta, v, w
@@ -188,8 +189,8 @@ class EKF:
             if self._t is None or self.hold is not None:
                 return None  # no start yet (holding for a fix from ranges)
             x, P = self.kf.x, self.kf.P
-            anchors = {a: AnchorEstimate(x[i:i + 2].copy(), P[i:i + 2, i:i + 2].copy()) for a, i in self.anchors.index.items()}
-            return Estimate(t=self._t, pose=x[:3].copy(), cov=P[:3, :3].copy(), anchors=anchors,
+            return Estimate(t=self._t, pose=x[:3].copy(), cov=P[:3, :3].copy(),
+                            anchors=AnchorSnapshot(self.anchors.index, x, P),  # type: ignore[arg-type]  # a read-only Mapping
                             calibration=self.calibration.estimate(), pending=dict(self.anchors.pending))
 
     def finish(self) -> None:
