@@ -149,7 +149,7 @@ class EKF:
                 return
             self._dispatch(event)
             if self._check is not None:
-                found = self._check.add(event)
+                found = self._check.add(event, at=self.kf.x[:2])
                 if found is not None:
                     self._check = None
                     self._judge_start(found)

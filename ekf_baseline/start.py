@@ -42,9 +42,17 @@ class StartHold:
         self._heading = HeadingFromMotion(cfg.heading_baseline_m, range_sigma)
         self._first: tuple[float, Any] | None = None  # (t, StartFix)
         self._held: list[Event] = []
+        self._at_first: np.ndarray | None = None  # the caller's position at the first fix
 
-    def add(self, event: Event) -> Start | None:
-        """Take one event; returns the start once it is known, else None."""
+    def add(self, event: Event, at=None) -> Start | None:
+        """Take one event; returns the start once it is known, else None.
+
+        ``at``: the position of a filter already running beside the hold (a stated start
+        being checked). The fixes must move ``heading_baseline_m`` before they give a
+        heading, and the filter's own motion since the first fix says when that can be: so
+        until it has moved that far (or ``hold_max_s`` passed) the ranges are kept unfitted.
+        A fix per range cost 18 ms with 64 known anchors, 7 s of CPU over the 4 s a check
+        lasted. Without ``at`` (the hold a filter waits on) every range is fitted."""
         if isinstance(event, OdometryEvent):
             if self._first is not None and all(map(math.isfinite, (event.dx, event.dy, event.dtheta))):
                 self._held.append(event)
@@ -52,10 +60,12 @@ class StartHold:
             return None
         if not isinstance(event, RangeEvent):
             return None
-        fix = self._finder.add(event)
+        fit = self._first is None or at is None or self._due(event.t, at)
+        fix = self._finder.add(event, fit)
         if self._first is None:
             if fix is not None:
                 self._first = (event.t, fix)
+                self._at_first = None if at is None else np.array(at[:2], dtype=float)
             return None
         self._held.append(event)
         if event.anchor in self._finder.anchors and math.isfinite(event.range):
@@ -67,6 +77,13 @@ class StartHold:
                 return None
             found = (0.0, math.pi)  # never moved: position known, heading not
         return Start(t0, fix0.xy, fix0.cov, found[0], found[1], fix0.n_anchors, self._held)
+
+    def _due(self, t: float, at) -> bool:
+        """A fix is worth its cost: the caller moved the baseline, or the hold is over."""
+        assert self._first is not None
+        if self._at_first is None or t - self._first[0] > self.cfg.hold_max_s:
+            return True
+        return math.hypot(float(at[0]) - self._at_first[0], float(at[1]) - self._at_first[1]) >= self.cfg.heading_baseline_m
 
 
 @dataclass

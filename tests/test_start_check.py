@@ -70,3 +70,46 @@ def test_a_start_pose_that_agrees_is_kept_without_warning():
         s = m["estimators"][name]["stats"]
         assert "start_pose_contradicted" not in s
         assert max(s["start_check"]["turn_sigmas"], s["start_check"]["shift_sigmas"]) < 5
+
+
+def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_same(monkeypatch):
+    """Issue 26: beside a running filter, the check's fixes wait until the filter has moved the
+    heading baseline (a fix per range cost 18 ms with 64 known anchors, 331 of them); the
+    check then concludes as a hold fitting every range does."""
+    import rosam.core.trilateration as tri
+    from ekf_baseline.ekf import EKF
+    from ekf_baseline.start import StartHold
+    from rosam.core.source import EstimatorContext
+    from rosam.sources import open_source
+
+    src = open_source("sim?n_anchors=64&layout=random&field_size=20&duration_s=8&range_rate=1.25"
+                      "&known_anchors=true", CONFIG)
+    events = list(src)
+    fits = {"n": 0}
+    fix = tri.fix_position
+
+    def counted(*a, **k):
+        fits["n"] += 1
+        return fix(*a, **k)
+
+    monkeypatch.setattr(tri, "fix_position", counted)
+    ekf = EKF(CONFIG.ekf, EstimatorContext.from_meta(src.meta))
+    eager = StartHold({a.id: (a.x, a.y) for a in src.meta.known_anchors}, CONFIG.ekf.start, CONFIG.ekf.noise.range_sigma)
+    n = 0
+    for ev in events:
+        ekf.process(ev)
+        if ekf._check is None:
+            break
+        n = fits["n"]
+    found = None
+    for ev in events:
+        found = found or eager.add(ev)
+    assert "start_check" in ekf.stats.extra
+    assert n <= 40, f"{n} fits"  # 331 when every range was fitted
+    assert found is not None
+    pose = ekf._track.pose_at(found.t)
+    from ekf_baseline.start import start_sigmas
+    m = start_sigmas(found, pose, CONFIG.ekf.start)
+    check = ekf.stats.extra["start_check"]
+    assert check["turn_sigmas"] == pytest.approx(m.turn_sigmas, abs=1e-9)
+    assert check["shift_sigmas"] == pytest.approx(m.shift_sigmas, abs=1e-9)
