@@ -30,7 +30,6 @@ import numpy as np
 from rosam.core.estimator import Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.noise_scale import NoiseScale
-from rosam.core.range_noise import AdaptiveRangeSigma
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
 
@@ -42,6 +41,7 @@ from .median import MedianPrefilter
 from .models import range_model
 from .prediction import Prediction
 from .range_calibration import RangeCalibrationState
+from .running_sigma import RunningRangeSigma
 from .snapshot import AnchorSnapshot
 from .start import Start, StartHold, start_sigmas
 
@@ -74,7 +74,7 @@ class EKF:
                                        on_statement=self._statement_hint, range_sigma=self._survey_sigma)
         c = cfg.consistency
         self.consistency = RangeConsistency(c.window, c.median_ratio_max, c.enabled, c.persist_windows)
-        self.range_sigma = AdaptiveRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
+        self.range_sigma = RunningRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
                                               cfg.noise.range_sigma_max, cfg.noise.range_sigma_adaptive)
         # A stated sigma is a prior: the same estimate on innovations over the statement gives
         # the factor between the ranges' real noise and what they state (1 until it is in;
@@ -82,7 +82,7 @@ class EKF:
         # an optimistic one was corrected while the odometry's noise was taken at its model's
         # word: a pessimistic model's P left the data's factor of 0.5 over-confident, sim:room
         # 0.039 -> 0.156 m; with the odometry's factor learnt too, 0.048 m.)
-        self.stated_factor = AdaptiveRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
+        self.stated_factor = RunningRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
                                                 cfg.noise.range_sigma_adaptive)
         self._hints: list[float] = []
         n = cfg.noise
