@@ -37,8 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def single_threaded_numerics() -> None:
+    """One thread for BLAS and OpenMP unless the user's environment says otherwise; before
+    numpy is imported. rosam's matrices are at most a few hundred wide, where a BLAS thread
+    pool only contends: the EKF's 135 x 135 definiteness check (64 anchors) took 36 ms with
+    OpenBLAS's threads on the shared 2-core machine and 0.12 ms with one, and `rosam run` of
+    64 known anchors with the EKF went 32 s -> 9.3 s wall."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def console() -> int:
     """The `rosam` console script and `python -m rosam`."""
+    single_threaded_numerics()
     return main(quick_exit=True)
 
 

@@ -49,8 +49,9 @@ def _single_threaded_worker() -> None:
     """Each worker runs one task on one core: numerical libraries must not start their own
     thread pools on top (2 workers x 2 BLAS threads on 2 cores is slower than 2 x 1). Runs
     before the first task is unpickled, so before numpy is imported in the worker."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    from rosam.cli import single_threaded_numerics
+
+    single_threaded_numerics()
 
 
 class Pool:
