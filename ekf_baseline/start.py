@@ -50,9 +50,12 @@ class StartHold:
         ``at``: the position of a filter already running beside the hold (a stated start
         being checked). The fixes must move ``heading_baseline_m`` before they give a
         heading, and the filter's own motion since the first fix says when that can be: so
-        until it has moved that far (or ``hold_max_s`` passed) the ranges are kept unfitted.
-        A fix per range cost 18 ms with 64 known anchors, 7 s of CPU over the 4 s a check
-        lasted. Without ``at`` (the hold a filter waits on) every range is fitted."""
+        after the first ``window_s`` (every range fitted: a first fix that the next round of
+        ranges contradicts, a mirror from three anchors, jumps then, and the hold ends with
+        no heading as it would fitting every range) and until the filter has moved that far
+        (or ``hold_max_s`` passed) the ranges are kept unfitted. A fix per range cost 18 ms
+        with 64 known anchors, 7 s of CPU over the 4 s a check lasted. Without ``at`` (the
+        hold a filter waits on) every range is fitted."""
         if isinstance(event, OdometryEvent):
             if self._first is not None and all(map(math.isfinite, (event.dx, event.dy, event.dtheta))):
                 self._held.append(event)
@@ -79,9 +82,11 @@ class StartHold:
         return Start(t0, fix0.xy, fix0.cov, found[0], found[1], fix0.n_anchors, self._held)
 
     def _due(self, t: float, at) -> bool:
-        """A fix is worth its cost: the caller moved the baseline, or the hold is over."""
+        """A fix is worth its cost: the first fix is young, the caller moved the baseline,
+        or the hold is over."""
         assert self._first is not None
-        if self._at_first is None or t - self._first[0] > self.cfg.hold_max_s:
+        since = t - self._first[0]
+        if self._at_first is None or since <= self.cfg.window_s or since > self.cfg.hold_max_s:
             return True
         return math.hypot(float(at[0]) - self._at_first[0], float(at[1]) - self._at_first[1]) >= self.cfg.heading_baseline_m
 

@@ -73,9 +73,9 @@ def test_a_start_pose_that_agrees_is_kept_without_warning():
 
 
 def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_same(monkeypatch):
-    """Issue 26: beside a running filter, the check's fixes wait until the filter has moved the
-    heading baseline (a fix per range cost 18 ms with 64 known anchors, 331 of them); the
-    check then concludes as a hold fitting every range does."""
+    """Issue 26: beside a running filter, the check's fixes wait (after its first window_s)
+    until the filter has moved the heading baseline (a fix per range cost 18 ms with 64 known
+    anchors, 330 of them); the check then concludes as a hold fitting every range does."""
     import rosam.core.trilateration as tri
     from ekf_baseline.ekf import EKF
     from ekf_baseline.start import StartHold
@@ -105,7 +105,7 @@ def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_s
     for ev in events:
         found = found or eager.add(ev)
     assert "start_check" in ekf.stats.extra
-    assert n <= 40, f"{n} fits"  # 331 when every range was fitted
+    assert n <= 100, f"{n} fits"  # 330 when every range was fitted
     assert found is not None
     pose = ekf._track.pose_at(found.t)
     from ekf_baseline.start import start_sigmas
@@ -113,3 +113,35 @@ def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_s
     check = ekf.stats.extra["start_check"]
     assert check["turn_sigmas"] == pytest.approx(m.turn_sigmas, abs=1e-9)
     assert check["shift_sigmas"] == pytest.approx(m.shift_sigmas, abs=1e-9)
+
+
+def test_a_first_fix_that_the_next_round_contradicts_does_not_refute_a_right_start():
+    """A first fix from three anchors, one range an outlier, lands on the mirror image of the
+    true start; the next rounds put the fixes 5 m away at once. Fitting every range, the hold
+    ends there with no heading (the robot has not moved) and the stated start stands; the
+    check must not wait for the filter's motion before it sees that jump (it then found a
+    confident heading about the wrong fix, refuted the right start and tracked 5 m off)."""
+    from ekf_baseline.ekf import EKF
+    from rosam.core.events import OdometryEvent, RangeEvent
+    from rosam.core.source import EstimatorContext, KnownAnchor
+
+    anchors = {"A": (0.0, 0.0), "B": (0.0, 5.0), "C": (5.0, 0.0), "D": (5.0, 5.0)}
+    ctx = EstimatorContext(start_pose=(2.5, 2.5, 0.0), known_anchors=tuple(KnownAnchor(a, *xy, 0.05) for a, xy in anchors.items()))
+    ekf = EKF(CONFIG.ekf, ctx)
+    rng = np.random.default_rng(0)
+    x = 2.5
+    for k in range(60):  # 6 s at 10 Hz, 0.5 m/s along x
+        t = 10.0 + 0.1 * k
+        if k:
+            x += 0.05
+            ekf.process(OdometryEvent.unicycle(t, 0.05, 0.0))
+        for a, (ax, ay) in anchors.items():
+            r = math.hypot(x - ax, 2.5 - ay) + rng.normal(0.0, 0.03)
+            if k == 0 and a == "D":
+                continue  # the first round misses D ...
+            if k == 0 and a == "C":
+                r = math.hypot(-2.5 - ax, 2.5 - ay)  # ... and C's range fits the mirror image
+            ekf.process(RangeEvent(t + 0.01, a, r))
+    assert "start_check" in ekf.stats.extra
+    assert "start_pose_contradicted" not in ekf.stats.extra, ekf.stats.extra
+    assert abs(ekf.x[0] - x) < 0.3 and abs(ekf.x[1] - 2.5) < 0.3
