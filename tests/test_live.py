@@ -178,7 +178,13 @@ def test_e2e_every_chunk_that_arrived_is_recorded(live_run):
 def test_e2e_replay_gives_the_same_poses(live_run):
     live = [json.loads(line) for line in live_run["out"].splitlines()]
     path = live_run["dir"] / "run.jsonl"
-    assert replay_poses(path, load_config(), live_run["names"]) == live
+    replayed = replay_poses(path, load_config(), live_run["names"])
+    # each estimator's lines, in order (each runs on its own thread live: the interleaving of
+    # the two estimators' lines follows their speeds, not the batches)
+    for name in live_run["names"]:
+        mine = [p for p in live if p["estimator"] == name]
+        assert mine and [p for p in replayed if p["estimator"] == name] == mine, name
+    assert len(replayed) == len(live)
     # ... and so does the shared runner, as `rosam run log:FILE` uses it (online poses are
     # recorded after each odometry event there: compare at those times).
     from rosam.core.source import EstimatorContext

@@ -3,24 +3,25 @@
 Reader threads hand raw chunks to ``Ingest``, which under one lock stamps them (one clock),
 appends them to the recording, then parses them; so the recording's order is the events'
 order, and a replay (rosam.replay.replay_batches) meets the same batches. The main thread takes the
-batches off the queue, feeds every estimator and prints one JSON pose per estimator per
-batch, flushed per line:
+batches off the queue and hands them to every estimator, each on a thread of its own
+(rosam.live.bank.LaneBank: a slow start-up batch of one holds up neither the readers nor the
+other), which prints one JSON pose per batch, flushed per line:
 
     {"estimator": "ekf", "t": 8123.45, "x": 1.2, "y": 3.4, "theta": 0.1, "cov": [[...3x3...]]}
 
-``cov`` is null when the estimator gives none. Estimators are built when the first range
-arrives, with the anchors known by then (anchors file + positions the device announced);
-odometry that came before it is held and then fed in order, as a replay would feed it.
+``cov`` is null when the estimator gives none. Each estimator's lines come in the order of
+its batches; lines of different estimators interleave as their speeds make them. Estimators
+are built when the first range arrives, with the anchors known by then (anchors file +
+positions the device announced); odometry that came before it is held and then fed in
+order, as a replay would feed it.
 """
 from __future__ import annotations
 
 import importlib
-import json
 import math
 import queue
 import sys
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,10 +29,9 @@ import numpy as np
 
 from rosam.core.errors import RosamError
 from rosam.core.events import Event
-from rosam.core.source import EstimatorContext, KnownAnchor, Problems
-from rosam.core.stream import checked_events
-from rosam.core.tum import write_tum
-from rosam.estimators import ESTIMATORS, make_estimator
+from rosam.core.source import KnownAnchor, Problems
+from rosam.estimators import ESTIMATORS
+from rosam.live.bank import EstimatorBank, LaneBank, LatencyRing, pose_record, write_tum_somewhere  # noqa: F401 - re-exported
 from rosam.live.clock import now
 from rosam.live.decoder import StreamDecoder
 from rosam.live.formats import AUTO, make_parser
@@ -135,146 +135,6 @@ class Ingest:
         self.log(f"{port} port back after a gap of {gap_s:.2f} s")
 
 
-class LatencyRing:
-    """The newest ``size`` latencies (s) in one array allocated up front: its memory is the
-    same from the first pose on. (A deque of Python floats cost 32 bytes a sample and grew
-    until it was full, 100,000 samples a quarter of an hour into a live run, 6 MB for two
-    estimators: most of the soak's RSS rise.)"""
-
-    def __init__(self, size: int):
-        self._a = np.zeros(max(int(size), 1))
-        self._n = 0  # samples appended in all
-
-    def append(self, x: float) -> None:
-        self._a[self._n % len(self._a)] = x
-        self._n += 1
-
-    def __len__(self) -> int:
-        return min(self._n, len(self._a))
-
-    def values(self) -> np.ndarray:
-        return self._a[: len(self)]
-
-
-def pose_record(name: str, est) -> dict | None:
-    if est is None:
-        return None
-    p = np.asarray(est.pose, dtype=float)
-    if not np.all(np.isfinite(p)):
-        return None  # an estimator never emits NaN; if one tried, nothing is printed
-    cov = None
-    if est.cov is not None:
-        c = np.asarray(est.cov, dtype=float)
-        cov = c.tolist() if np.all(np.isfinite(c)) else None
-    return {"estimator": name, "t": float(est.t), "x": float(p[0]), "y": float(p[1]),
-            "theta": float(p[2]), "cov": cov}
-
-
-class EstimatorBank:
-    """The estimators of one run, fed batch by batch; shared by live runs and replays."""
-
-    def __init__(self, names: list[str], config, problems: Problems, out=None, viewer=None, start_pose=None,
-                 bag=None):
-        self.names, self.config, self.problems = names, config, problems
-        self.bag = bag  # rosam.bagout.writer.BagOut for --bag-out, or None
-        self._t_last = 0.0
-        self.start_pose = start_pose
-        self.out, self.viewer = out, viewer
-        self.estimators: dict | None = None
-        # the summary's latency percentiles: over the newest poses only, so a long run's memory stays flat
-        keep = getattr(getattr(config, "live", None), "latency_samples", 100_000)
-        self.latencies: dict[str, LatencyRing] = {n: LatencyRing(keep) for n in names}
-        self.n_poses: dict[str, int] = {n: 0 for n in names}
-        self.poses: list[dict] = []
-        self.keep_poses = out is None
-        self.failures: list[str] = []  # what could not be written (a TUM, the recording)
-
-    def start(self, anchors: list[KnownAnchor]) -> None:
-        ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False)
-        self.estimators = {n: make_estimator(n, self.config, ctx) for n in self.names}
-        if self.viewer is not None:
-            self.viewer.anchors(anchors)
-
-    def feed(self, batch: Batch) -> None:
-        events = list(checked_events(batch.events, self.problems, getattr(self.config, "input", None)))
-        if self.viewer is not None:
-            self.viewer.ranges(batch.t, events)
-        for ev in events:
-            self._t_last = max(self._t_last, float(ev.t))
-            self._to_bag("input", ev)
-        for k, (name, est) in enumerate(self.estimators.items()):
-            for ev in events:
-                est.process(ev)
-            estimate = est.estimate()
-            rec = pose_record(name, estimate)
-            if rec is None:
-                continue
-            if self.out is not None:
-                self.out.write(json.dumps(rec) + "\n")
-                self.out.flush()
-                self.latencies[name].append(now() - batch.t)
-                self.n_poses[name] += 1
-            if self.keep_poses:
-                self.poses.append(rec)
-            if self.viewer is not None:
-                self.viewer.pose(name, estimate, est.stats)
-            self._to_bag("pose", name, k == 0, rec["t"], (rec["x"], rec["y"], rec["theta"]), rec["cov"])
-
-    def _to_bag(self, what: str, *args) -> None:
-        """A write to the --bag-out bag; one that fails (a full disk) drops the bag, never the run."""
-        if self.bag is None:
-            return
-        try:
-            getattr(self.bag, what)(*args)
-        except Exception as e:  # noqa: BLE001 - the estimates and TUM files go on without the bag
-            self._drop_bag(e)
-
-    def _drop_bag(self, e: BaseException) -> None:
-        self.failures.append(f"bag {self.bag.target} ({getattr(e, 'strerror', None) or e})")
-        self.bag.abort()
-        self.bag = None
-
-    def finish(self, tum_base: Path | None, log) -> dict[str, Path]:
-        written = {}
-        ends = {}
-        for name, est in (self.estimators or {}).items():
-            try:
-                est.finish()
-                traj = est.final_trajectory()
-                final = est.estimate()
-            except Exception as e:  # noqa: BLE001 - one estimator's failure must not lose the others'
-                log(f"{name}: could not finish: {e}")
-                continue
-            ends[name] = ({"": traj}, final.anchors if final is not None else None)
-            if tum_base is not None:
-                path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{name}.tum", traj, log)
-                if path is None:
-                    self.failures.append(name)
-                else:
-                    written[name] = path
-        if self.bag is not None:
-            try:
-                written["bag"] = self.bag.close_with(self._t_last, ends)
-            except Exception as e:  # noqa: BLE001 - said in the summary, the TUM files are written
-                log(f"cannot write the bag: {e}")
-                self._drop_bag(e)
-        return written
-
-
-def write_tum_somewhere(path: Path, traj, log) -> Path | None:
-    """``path``, or, when its disk cannot take it (the recording filled it), the same name in
-    the temp folder: the trajectories are written whatever the recording's disk did."""
-    import tempfile
-
-    for where in (path, Path(tempfile.gettempdir()) / path.name):
-        try:
-            write_tum(where, traj)
-            return where
-        except OSError as e:
-            log(f"cannot write {where}: {e.strerror or e}")
-    return None
-
-
 def check_estimators(names: list[str]) -> None:
     """Fail at start, not at the first range, when an estimator cannot be imported."""
     for n in names:
@@ -329,7 +189,7 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         raise
     q: queue.Queue = queue.Queue()
     ingest = Ingest(decoder, recorder, q, log, live.max_garbage_record_bytes)
-    bank = EstimatorBank(opts.estimators, config, problems, out, viewer, opts.start_pose, bag)
+    bank = LaneBank(opts.estimators, config, problems, out, viewer, opts.start_pose, bag)
     early = ports.sink.attach(ingest)
     log(f"reading {opts.port} ({opts.device_format}) into {', '.join(opts.estimators)}"
         + (f"; {early} chunk(s) read while starting up" if early else ""))
@@ -373,7 +233,8 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
 
 def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float = 0.8) -> None:
     """What arrived before the stop is still estimated (so the poses match a replay of the
-    recording), within a time budget that keeps the stop prompt."""
+    recording), within a time budget that keeps the stop prompt: handed to the estimators,
+    then each given what is left of the budget to finish (``bank.settle``)."""
     end, left = now() + budget_s, 0
     while True:
         try:
@@ -388,6 +249,7 @@ def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, budget_s: float 
         bank.feed(batch)
     if left:
         log(f"stopped with {left} received batch(es) not estimated (they are in the recording)")
+    bank.settle(max(0.0, end - now()), log)
 
 
 def check_options(opts: LiveOptions) -> None:
