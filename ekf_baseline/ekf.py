@@ -47,6 +47,7 @@ from .start import Start, StartHold, start_sigmas
 
 ROBOT = 5  # x, y, theta, v, w
 MIN_KNOWN_FOR_START = 3  # known anchors that can fix a start position from ranges
+CHECK_FIT_EVERY_S = 0.1  # the start check's fixes: at most one per 0.1 s of data
 
 
 def _wrap(a: float) -> float:
@@ -106,11 +107,13 @@ class EKF:
         # A stated start pose among known anchors is checked by the hold run beside the filter.
         self._check: StartHold | None = None
         if len(known) >= MIN_KNOWN_FOR_START:
-            hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
             if context.start_pose is None:
-                self.hold = hold
+                self.hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
             else:
-                self._check = hold
+                # A check beside the running filter: a fix ten times a second is enough to see
+                # the fixes move (or jump: a first fix on a mirror image), none is waited for.
+                self._check = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma,
+                                        fit_every_s=CHECK_FIT_EVERY_S)
         for aid, (x, y, sigma) in known.items():
             self.anchors.add_known(aid, x, y, sigma)
 
@@ -149,7 +152,7 @@ class EKF:
                 return
             self._dispatch(event)
             if self._check is not None:
-                found = self._check.add(event, at=self.kf.x[:2])
+                found = self._check.add(event)
                 if found is not None:
                     self._check = None
                     self._judge_start(found)

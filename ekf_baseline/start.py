@@ -36,26 +36,22 @@ class Start:
 
 
 class StartHold:
-    def __init__(self, known_xy: dict[str, tuple[float, float]], cfg: StartConfig, range_sigma: float):
+    """``fit_every_s``: at most one fix per this much data time (0: every range). A fix is a
+    robust multilateration over every anchor heard in ``window_s``: 18 ms with 64 known
+    anchors, so one per range was 80 a second, 7 s of CPU over the 4 s a check lasted."""
+
+    def __init__(self, known_xy: dict[str, tuple[float, float]], cfg: StartConfig, range_sigma: float,
+                 fit_every_s: float = 0.0):
         self.cfg = cfg
+        self.fit_every_s = fit_every_s
         self._finder = StartFinder(known_xy, window_s=cfg.window_s, range_sigma=range_sigma)
         self._heading = HeadingFromMotion(cfg.heading_baseline_m, range_sigma)
         self._first: tuple[float, Any] | None = None  # (t, StartFix)
         self._held: list[Event] = []
-        self._at_first: np.ndarray | None = None  # the caller's position at the first fix
+        self._next_fit = -math.inf  # data time of the next fix
 
-    def add(self, event: Event, at=None) -> Start | None:
-        """Take one event; returns the start once it is known, else None.
-
-        ``at``: the position of a filter already running beside the hold (a stated start
-        being checked). The fixes must move ``heading_baseline_m`` before they give a
-        heading, and the filter's own motion since the first fix says when that can be: so
-        after the first ``window_s`` (every range fitted: a first fix that the next round of
-        ranges contradicts, a mirror from three anchors, jumps then, and the hold ends with
-        no heading as it would fitting every range) and until the filter has moved that far
-        (or ``hold_max_s`` passed) the ranges are kept unfitted. A fix per range cost 18 ms
-        with 64 known anchors, 7 s of CPU over the 4 s a check lasted. Without ``at`` (the
-        hold a filter waits on) every range is fitted."""
+    def add(self, event: Event) -> Start | None:
+        """Take one event; returns the start once it is known, else None."""
         if isinstance(event, OdometryEvent):
             if self._first is not None and all(map(math.isfinite, (event.dx, event.dy, event.dtheta))):
                 self._held.append(event)
@@ -63,12 +59,13 @@ class StartHold:
             return None
         if not isinstance(event, RangeEvent):
             return None
-        fit = self._first is None or at is None or self._due(event.t, at)
+        fit = event.t >= self._next_fit
         fix = self._finder.add(event, fit)
+        if fit and event.anchor in self._finder.anchors:
+            self._next_fit = event.t + self.fit_every_s
         if self._first is None:
             if fix is not None:
                 self._first = (event.t, fix)
-                self._at_first = None if at is None else np.array(at[:2], dtype=float)
             return None
         self._held.append(event)
         if event.anchor in self._finder.anchors and math.isfinite(event.range):
@@ -80,15 +77,6 @@ class StartHold:
                 return None
             found = (0.0, math.pi)  # never moved: position known, heading not
         return Start(t0, fix0.xy, fix0.cov, found[0], found[1], fix0.n_anchors, self._held)
-
-    def _due(self, t: float, at) -> bool:
-        """A fix is worth its cost: the first fix is young, the caller moved the baseline,
-        or the hold is over."""
-        assert self._first is not None
-        since = t - self._first[0]
-        if self._at_first is None or since <= self.cfg.window_s or since > self.cfg.hold_max_s:
-            return True
-        return math.hypot(float(at[0]) - self._at_first[0], float(at[1]) - self._at_first[1]) >= self.cfg.heading_baseline_m
 
 
 @dataclass

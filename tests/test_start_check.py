@@ -72,13 +72,14 @@ def test_a_start_pose_that_agrees_is_kept_without_warning():
         assert max(s["start_check"]["turn_sigmas"], s["start_check"]["shift_sigmas"]) < 5
 
 
-def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_same(monkeypatch):
-    """Issue 26: beside a running filter, the check's fixes wait (after its first window_s)
-    until the filter has moved the heading baseline (a fix per range cost 18 ms with 64 known
-    anchors, 330 of them); the check then concludes as a hold fitting every range does."""
+def test_the_check_fits_at_most_ten_times_a_second_and_reaches_the_same_verdict(monkeypatch):
+    """Issue 26: beside a running filter the check fixes the start at most once per 0.1 s of
+    data (a fix per range cost 18 ms with 64 known anchors, 330 of them in the 4 s a check
+    lasted); it comes to the verdict a hold fitting every range comes to."""
     import rosam.core.trilateration as tri
-    from ekf_baseline.ekf import EKF
-    from ekf_baseline.start import StartHold
+    from ekf_baseline.ekf import CHECK_FIT_EVERY_S, EKF
+    from ekf_baseline.start import StartHold, start_sigmas
+    from rosam.core.events import RangeEvent
     from rosam.core.source import EstimatorContext
     from rosam.sources import open_source
 
@@ -94,25 +95,22 @@ def test_the_check_fits_the_start_only_once_the_filter_has_moved_and_finds_the_s
 
     monkeypatch.setattr(tri, "fix_position", counted)
     ekf = EKF(CONFIG.ekf, EstimatorContext.from_meta(src.meta))
-    eager = StartHold({a.id: (a.x, a.y) for a in src.meta.known_anchors}, CONFIG.ekf.start, CONFIG.ekf.noise.range_sigma)
-    n = 0
+    first = next(ev.t for ev in events if isinstance(ev, RangeEvent))
     for ev in events:
         ekf.process(ev)
         if ekf._check is None:
             break
-        n = fits["n"]
+    n, lasted = fits["n"], ev.t - first
+    check = ekf.stats.extra["start_check"]
+    assert n <= lasted / CHECK_FIT_EVERY_S + 2, (n, lasted)  # 330 when every range was fitted
+    eager = StartHold({a.id: (a.x, a.y) for a in src.meta.known_anchors}, CONFIG.ekf.start, CONFIG.ekf.noise.range_sigma)
     found = None
     for ev in events:
         found = found or eager.add(ev)
-    assert "start_check" in ekf.stats.extra
-    assert n <= 100, f"{n} fits"  # 330 when every range was fitted
-    assert found is not None
-    pose = ekf._track.pose_at(found.t)
-    from ekf_baseline.start import start_sigmas
-    m = start_sigmas(found, pose, CONFIG.ekf.start)
-    check = ekf.stats.extra["start_check"]
-    assert check["turn_sigmas"] == pytest.approx(m.turn_sigmas, abs=1e-9)
-    assert check["shift_sigmas"] == pytest.approx(m.shift_sigmas, abs=1e-9)
+    m = start_sigmas(found, ekf._track.pose_at(found.t), CONFIG.ekf.start)
+    limit = CONFIG.ekf.start.check_sigmas
+    assert max(m.turn_sigmas, m.shift_sigmas) < limit / 2 and max(check["turn_sigmas"], check["shift_sigmas"]) < limit / 2
+    assert check["heading_found"] and "start_pose_contradicted" not in ekf.stats.extra
 
 
 def test_a_first_fix_that_the_next_round_contradicts_does_not_refute_a_right_start():
