@@ -26,18 +26,19 @@ from rosam.sources import open_source
 
 
 def on_device(spec: str, names: list[str], fmt: str, config, as_user: bool = False, odometry: bool = True,
-              keep_poses: bool = False):
+              keep_poses: bool = False, anchors_file: bool = True):
     """(the live run's EstimatorBank, the device): ``spec`` written in real time by the
     virtual device in format ``fmt`` and read by `rosam live`'s loop until the device ends.
     ``as_user``: started as a user would (no start pose; the anchors only from the device's
     lines, so dwm1001 only); else given the source's start pose and, for formats that do not
-    carry them, the anchors as an anchors file would. ``keep_poses``: the poses kept in
-    ``bank.poses`` rather than printed (then no latencies are measured)."""
+    carry them, the anchors as an anchors file would (``anchors_file=False``: not, as for
+    a map to be found). ``keep_poses``: the poses kept in ``bank.poses`` rather than printed
+    (then no latencies are measured)."""
     src = open_source(spec, config)
     link = Path(tempfile.mkdtemp(prefix="rosam-bench-")) / "uwb"
     dev = SimDevice(src, DeviceOptions(fmt, wait_reader_s=30.0), link, link.with_name("odom") if odometry else None,
                     log=lambda m: None)
-    anchors = [] if as_user or fmt == "dwm1001" else \
+    anchors = [] if as_user or fmt == "dwm1001" or not anchors_file else \
         [KnownAnchor(dev.ids[k], x, y, 0.05) for k, (x, y) in dev.anchor_xy.items() if k in dev.ids]
     stop = threading.Event()
 

@@ -15,9 +15,9 @@ works; its figures mean nothing):
   the refine's time over the online pass's;
 - live DWM1001 stand-in (`sim:dwm1001` written by the virtual device, read by `rosam live`'s
   loop with both estimators, started as a user would): line-to-pose median and p99 per
-  estimator, rosam p99 / EKF p99; and the 16-anchor start-up through `rosam live` (csv lines),
-  the EKF's p99 beside rosam against the EKF alone: whether rosam's start-up batch holds up
-  the other estimator;
+  estimator, rosam p99 / EKF p99; and the 16-anchor start-up through `rosam live` (csv lines,
+  the start pose given, the map to be found, as `rosam run` has it): the EKF's p99 beside
+  rosam against the EKF alone, whether rosam's start-up batch holds up the other estimator;
 - `rosam run plaza1` whole (rosam's online pass + refine) against GTSAM's RangeISAMExample
   ported to Python (scripts/range_isam_example.py) on the same events, interleaved,
   ``--repeat`` times: the ratio of medians;
@@ -38,9 +38,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other bench scripts beside it
+from rosam.cli import single_threaded_numerics  # noqa: E402
+
+single_threaded_numerics()  # as the `rosam` command runs, before numpy is imported
+
+import numpy as np  # noqa: E402
 
 STARTUP16 = "sim:default?n_anchors=16&layout=random&duration_s=20"
 KNOWN64 = "sim?n_anchors=64&layout=random&field_size=20&duration_s=120&range_rate=1.25&known_anchors=true"
@@ -121,7 +124,9 @@ def versus_example(spec: str, config, repeat: int) -> dict:
 def live(spec: str, names: list[str], fmt: str, config, as_user: bool) -> dict:
     from bench_live_latency import latency_ms, on_device
 
-    bank, _ = on_device(spec, names, fmt, config, as_user=as_user, odometry=not as_user)
+    # as_user: a DWM1001 kit (anchors in its lines, no start pose); else the start pose given
+    # and the map to be found, as `rosam run` of the same sim has it
+    bank, _ = on_device(spec, names, fmt, config, as_user=as_user, odometry=not as_user, anchors_file=False)
     return latency_ms(bank)
 
 
