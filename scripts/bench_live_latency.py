@@ -14,6 +14,7 @@ import argparse
 import os
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,14 +27,16 @@ from rosam.sources import open_source
 
 
 def on_device(spec: str, names: list[str], fmt: str, config, as_user: bool = False, odometry: bool = True,
-              keep_poses: bool = False, anchors_file: bool = True):
+              keep_poses: bool = False, anchors_file: bool = True, tail_s: float = 3.0):
     """(the live run's EstimatorBank, the device): ``spec`` written in real time by the
     virtual device in format ``fmt`` and read by `rosam live`'s loop until the device ends.
     ``as_user``: started as a user would (no start pose; the anchors only from the device's
     lines, so dwm1001 only); else given the source's start pose and, for formats that do not
     carry them, the anchors as an anchors file would (``anchors_file=False``: not, as for
     a map to be found). ``keep_poses``: the poses kept in ``bank.poses`` rather than printed
-    (then no latencies are measured)."""
+    (then no latencies are measured). The run stops ``tail_s`` after the device's last line,
+    so an estimator that is behind still prints the poses of what it was given (the stop's
+    own budget is 0.8 s: the latencies of a backlog it drops would go uncounted)."""
     src = open_source(spec, config)
     link = Path(tempfile.mkdtemp(prefix="rosam-bench-")) / "uwb"
     dev = SimDevice(src, DeviceOptions(fmt, wait_reader_s=30.0), link, link.with_name("odom") if odometry else None,
@@ -44,6 +47,7 @@ def on_device(spec: str, names: list[str], fmt: str, config, as_user: bool = Fal
 
     def device():
         dev.run()
+        time.sleep(tail_s)
         stop.set()
 
     threading.Thread(target=device, daemon=True).start()

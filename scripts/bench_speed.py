@@ -121,13 +121,15 @@ def versus_example(spec: str, config, repeat: int) -> dict:
     return {"rosam_s": ours, "example_s": theirs, "ratio": statistics.median(ours) / statistics.median(theirs)}
 
 
-def live(spec: str, names: list[str], fmt: str, config, as_user: bool) -> dict:
+def live(spec: str, names: list[str], fmt: str, config, as_user: bool, tail_s: float) -> dict:
+    """Line-to-pose latency per estimator, and the lines the device wrote."""
     from bench_live_latency import latency_ms, on_device
 
     # as_user: a DWM1001 kit (anchors in its lines, no start pose); else the start pose given
     # and the map to be found, as `rosam run` of the same sim has it
-    bank, _ = on_device(spec, names, fmt, config, as_user=as_user, odometry=not as_user, anchors_file=False)
-    return latency_ms(bank)
+    bank, dev = on_device(spec, names, fmt, config, as_user=as_user, odometry=not as_user, anchors_file=False,
+                          tail_s=tail_s)
+    return {**latency_ms(bank), "lines": dev.lines}
 
 
 # ------------------------------------------------------------------ the table
@@ -181,10 +183,11 @@ def measure(quick: bool, repeat: int, say=print) -> list[dict]:
 
     spec = cut(LIVE, 3.0)
     say(f"live {spec} (real time) ...")
-    lat = live(spec, ["rosam", "ekf"], "dwm1001", config, as_user=True)
+    tail = 1.0 if quick else 5.0
+    lat = live(spec, ["rosam", "ekf"], "dwm1001", config, as_user=True, tail_s=tail)
     for name in ("rosam", "ekf"):
         rows.append(row("live DWM1001 stand-in", f"{name} line-to-pose median (ms)", lat[name]["median"], "-", None,
-                        spec=spec, poses=lat[name]["poses"]))
+                        spec=spec, poses=lat[name]["poses"], lines=lat["lines"]))
         rows.append(row("live DWM1001 stand-in", f"{name} line-to-pose p99 (ms)", lat[name]["p99"], "-", None,
                         spec=spec, max_ms=lat[name]["max"]))
     ratio = lat["rosam"]["p99"] / lat["ekf"]["p99"] if lat["rosam"]["p99"] and lat["ekf"]["p99"] else None
@@ -192,12 +195,13 @@ def measure(quick: bool, repeat: int, say=print) -> list[dict]:
 
     spec = cut(STARTUP16, 3.0)
     say(f"live {spec}, the EKF beside rosam and alone (real time) ...")
-    both = live(spec, ["rosam", "ekf"], "csv", config, as_user=False)
-    alone = live(spec, ["ekf"], "csv", config, as_user=False)
+    both = live(spec, ["rosam", "ekf"], "csv", config, as_user=False, tail_s=tail)
+    alone = live(spec, ["ekf"], "csv", config, as_user=False, tail_s=tail)
     ratio = both["ekf"]["p99"] / alone["ekf"]["p99"] if both["ekf"]["p99"] and alone["ekf"]["p99"] else None
     rows.append(row("live 16-anchor start-up", "ekf p99 beside rosam / alone", ratio, "<= 2", at_most(ratio, 2.0),
                     spec=spec, beside_ms=both["ekf"]["p99"], alone_ms=alone["ekf"]["p99"],
-                    rosam_p99_ms=both["rosam"]["p99"], rosam_max_ms=both["rosam"]["max"]))
+                    rosam_p99_ms=both["rosam"]["p99"], rosam_max_ms=both["rosam"]["max"], lines=both["lines"],
+                    poses_beside=both["ekf"]["poses"], poses_alone=alone["ekf"]["poses"]))
 
     spec = "sim:default?duration_s=5" if quick else PLAZA
     say(f"{spec}: rosam against the GTSAM example, interleaved x{repeat} ...")
