@@ -27,10 +27,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from rosam.core.estimator import AnchorEstimate, Estimate, EstimatorStats
+from rosam.core.estimator import Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
 from rosam.core.noise_scale import NoiseScale
-from rosam.core.range_noise import AdaptiveRangeSigma
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory, TrajectoryRecorder
 
@@ -42,10 +41,13 @@ from .median import MedianPrefilter
 from .models import range_model
 from .prediction import Prediction
 from .range_calibration import RangeCalibrationState
+from .running_sigma import RunningRangeSigma
+from .snapshot import AnchorSnapshot
 from .start import Start, StartHold, start_sigmas
 
 ROBOT = 5  # x, y, theta, v, w
 MIN_KNOWN_FOR_START = 3  # known anchors that can fix a start position from ranges
+CHECK_FIT_EVERY_S = 0.1  # the start check's fixes: at most one per 0.1 s of data
 
 
 def _wrap(a: float) -> float:
@@ -73,7 +75,7 @@ class EKF:
                                        on_statement=self._statement_hint, range_sigma=self._survey_sigma)
         c = cfg.consistency
         self.consistency = RangeConsistency(c.window, c.median_ratio_max, c.enabled, c.persist_windows)
-        self.range_sigma = AdaptiveRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
+        self.range_sigma = RunningRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
                                               cfg.noise.range_sigma_max, cfg.noise.range_sigma_adaptive)
         # A stated sigma is a prior: the same estimate on innovations over the statement gives
         # the factor between the ranges' real noise and what they state (1 until it is in;
@@ -81,7 +83,7 @@ class EKF:
         # an optimistic one was corrected while the odometry's noise was taken at its model's
         # word: a pessimistic model's P left the data's factor of 0.5 over-confident, sim:room
         # 0.039 -> 0.156 m; with the odometry's factor learnt too, 0.048 m.)
-        self.stated_factor = AdaptiveRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
+        self.stated_factor = RunningRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
                                                 cfg.noise.range_sigma_adaptive)
         self._hints: list[float] = []
         n = cfg.noise
@@ -105,11 +107,13 @@ class EKF:
         # A stated start pose among known anchors is checked by the hold run beside the filter.
         self._check: StartHold | None = None
         if len(known) >= MIN_KNOWN_FOR_START:
-            hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
             if context.start_pose is None:
-                self.hold = hold
+                self.hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
             else:
-                self._check = hold
+                # A check beside the running filter: a fix ten times a second is enough to see
+                # the fixes move (or jump: a first fix on a mirror image), none is waited for.
+                self._check = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma,
+                                        fit_every_s=CHECK_FIT_EVERY_S)
         for aid, (x, y, sigma) in known.items():
             self.anchors.add_known(aid, x, y, sigma)
 
@@ -188,8 +192,8 @@ class EKF:
             if self._t is None or self.hold is not None:
                 return None  # no start yet (holding for a fix from ranges)
             x, P = self.kf.x, self.kf.P
-            anchors = {a: AnchorEstimate(x[i:i + 2].copy(), P[i:i + 2, i:i + 2].copy()) for a, i in self.anchors.index.items()}
-            return Estimate(t=self._t, pose=x[:3].copy(), cov=P[:3, :3].copy(), anchors=anchors,
+            return Estimate(t=self._t, pose=x[:3].copy(), cov=P[:3, :3].copy(),
+                            anchors=AnchorSnapshot(self.anchors.index, x, P),  # type: ignore[arg-type]  # a read-only Mapping
                             calibration=self.calibration.estimate(), pending=dict(self.anchors.pending))
 
     def finish(self) -> None:

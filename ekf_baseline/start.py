@@ -36,12 +36,19 @@ class Start:
 
 
 class StartHold:
-    def __init__(self, known_xy: dict[str, tuple[float, float]], cfg: StartConfig, range_sigma: float):
+    """``fit_every_s``: at most one fix per this much data time (0: every range). A fix is a
+    robust multilateration over every anchor heard in ``window_s``: 18 ms with 64 known
+    anchors, so one per range was 80 a second, 7 s of CPU over the 4 s a check lasted."""
+
+    def __init__(self, known_xy: dict[str, tuple[float, float]], cfg: StartConfig, range_sigma: float,
+                 fit_every_s: float = 0.0):
         self.cfg = cfg
+        self.fit_every_s = fit_every_s
         self._finder = StartFinder(known_xy, window_s=cfg.window_s, range_sigma=range_sigma)
         self._heading = HeadingFromMotion(cfg.heading_baseline_m, range_sigma)
         self._first: tuple[float, Any] | None = None  # (t, StartFix)
         self._held: list[Event] = []
+        self._next_fit = -math.inf  # data time of the next fix
 
     def add(self, event: Event) -> Start | None:
         """Take one event; returns the start once it is known, else None."""
@@ -52,7 +59,10 @@ class StartHold:
             return None
         if not isinstance(event, RangeEvent):
             return None
-        fix = self._finder.add(event)
+        fit = event.t >= self._next_fit
+        fix = self._finder.add(event, fit)
+        if fit and event.anchor in self._finder.anchors:
+            self._next_fit = event.t + self.fit_every_s
         if self._first is None:
             if fix is not None:
                 self._first = (event.t, fix)
