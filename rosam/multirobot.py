@@ -105,6 +105,11 @@ class PerRobot:
             self._members[robot] = m
         return m
 
+    @property
+    def first(self) -> Estimator:
+        """The copy of the first robot (of a stream of one robot: the estimator)."""
+        return self._lead()
+
     def _lead(self) -> Estimator:
         return next(iter(self._members.values()), self._first)
 

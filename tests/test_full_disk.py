@@ -174,7 +174,7 @@ def test_batches_left_at_the_stop_are_not_said_to_be_in_a_recording_that_stopped
     for k in range(3):
         q.put(k)
     said: list[str] = []
-    bank = type("Bank", (), {"estimators": None})()
+    bank = type("Bank", (), {"estimators": None, "settle": lambda self, budget_s, log: None})()
     decoder = type("Decoder", (), {"anchors_at_start": None})()  # not started: nothing can be estimated
     _drain(q, bank, decoder, said.append, "the recording had stopped before them")
     assert said == ["stopped with 3 received batch(es) not estimated (the recording had stopped before them)"]

@@ -88,7 +88,7 @@ def test_live_bank_holds_a_bounded_number_of_rows_however_long_the_run():
     n_odometry = sum(1 for ev in events if type(ev).__name__ == "OdometryEvent")
     for batch in by_stamp(events):
         bank.feed(batch)
-    sm, ekf = bank.estimators["rosam"], bank.estimators["ekf"]
+    sm, ekf = bank.estimators["rosam"].first, bank.estimators["ekf"].first  # one robot: the one copy
     assert n_odometry > 2 * SMALL_CHUNK  # the run is longer than what stays in memory
     assert sm.track._ev.in_memory <= SMALL_CHUNK
     assert ekf._track._rows.in_memory <= SMALL_CHUNK
@@ -108,7 +108,7 @@ def test_live_scale_rows_keep_one_buffer_however_often_they_are_cut():
     config = Config()
     config.rosam.range.scale_history = 100
     ctx = EstimatorContext(start_pose=src.meta.start_pose, known_anchors=tuple(src.meta.known_anchors), finite=False)
-    est = make_estimator("rosam", config, ctx)
+    est = make_estimator("rosam", config, ctx).first  # one robot: the smoother itself
     rows = est.window.scale._rows
     buffer, cuts, before = rows._a, 0, 0
     for ev in events:
