@@ -34,7 +34,11 @@ CASES = ["plaza1", "plaza2", "sim:default?seed=0", "sim:nlos?seed=0", "sim:dropo
          # of theirs, a survey of beacons ranged about once with priors, near-perfect odometry
          # with one anchor, and a pessimistic statement.
          "sim:room?seed=0", "sim:acoustic?seed=0", "sim:survey?seed=0", "sim:precise?seed=0",
-         "sim:pessimistic?seed=0"]
+         "sim:pessimistic?seed=0",
+         # Several robots (issue 23): three robots with ranges between them, robot A's start
+         # the only one stated (the smoother's joint window; the top-level figures score all
+         # robots under one alignment), and four tags tracked against known anchors.
+         "sim:multirobot?seed=0", "sim:tags?seed=0&duration_s=30"]
 ESTIMATORS = ["rosam", "ekf", "deadreckoning"]
 METRICS = ["ate_online_m", "ate_final_m", "ate_refined_m", "anchor_rmse_m", "anchor_max_m"]
 
