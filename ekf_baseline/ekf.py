@@ -224,7 +224,7 @@ class EKF:
                 self.stats.events_dropped += 1
         except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
             self.stats.solver_recoveries += 1
-        if not np.all(np.isfinite(self.kf.x)):
+        if not np.isfinite(self.kf.x).all():
             self.kf.x = x_before  # never emit NaN: forget the event's effect on the state
             self.stats.solver_recoveries += 1
 

@@ -20,6 +20,11 @@ EIG_RELATIVE_TOL = 1e-10
 CLIP_EIGENVALUE = 1e-12  # the floor of a clipped spectrum (P stays invertible)
 
 
+def diagonal(A: np.ndarray) -> np.ndarray:
+    """A writable view of a square array's diagonal, whatever its strides."""
+    return np.lib.stride_tricks.as_strided(A, shape=(A.shape[0],), strides=(A.strides[0] + A.strides[1],))
+
+
 class KalmanFilter:
     def __init__(self, x, P, q=None):
         self.x = np.asarray(x, dtype=float).copy()
@@ -122,11 +127,14 @@ class KalmanFilter:
         # The row and column operations round differently: restore the exact symmetry of
         # the rows they touched (O(n)), as the seed symmetrises after every step.
         P[3:, :3] = P[:3, 3:].T
-        P[:3, :3] = 0.5 * (P[:3, :3] + P[:3, :3].T)
+        block = P[:3, :3]
+        mean = block + block.T
+        mean *= 0.5
+        block[...] = mean
         if steps > 0.0:
             if self._q_free is None:
                 self._q_free = np.where(self.locked, 0.0, self.q)
-            P.flat[::self.n + 1] += steps * self._q_free
+            diagonal(P)[...] += steps * self._q_free  # a view: P.flat[...] copied it out and back
         if Q_pose is not None:
             P[:3, :3] += Q_pose
 
@@ -153,7 +161,7 @@ class KalmanFilter:
             return False
         K = b / S
         K[self.locked] = 0.0
-        if not np.all(np.isfinite(K)):
+        if not np.isfinite(K).all():
             return False
         v = (0.5 * S) * K - b
         # P + (u v^T + v u^T) into two buffers kept between updates: the same sums as
@@ -174,11 +182,14 @@ class KalmanFilter:
         round-off tolerance)? A Cholesky factorisation answers that at a fraction of the
         cost of the eigenvalues, which are computed only when it fails."""
         free = np.flatnonzero(~self.locked)
-        Pf = self.P[np.ix_(free, free)]
+        Pf = self.P[np.ix_(free, free)] if len(free) < self.n else self.P  # nothing locked: no gather
         tol = EIG_RELATIVE_TOL * max(float(np.max(np.diag(Pf))), 1.0)
         shift = min_eigenvalue - tol
+        if shift != 0.0:
+            Pf = Pf.copy()  # Pf - shift * I, without the identity's two n x n passes
+            diagonal(Pf)[...] -= shift
         try:
-            np.linalg.cholesky(Pf - shift * np.eye(len(free)) if shift != 0.0 else Pf)
+            np.linalg.cholesky(Pf)
         except np.linalg.LinAlgError:
             return False
         return True
