@@ -41,10 +41,18 @@ class KalmanFilter:
         self.updates = 0
         self._q_free: np.ndarray | None = None  # q with locked entries zeroed, cached
         self._scratch: tuple[np.ndarray, np.ndarray] | None = None  # the update's buffers
+        self._diag_of: np.ndarray | None = None  # the P whose diagonal view ``_diag`` is
+        self._diag = np.empty(0)
 
     @property
     def n(self) -> int:
         return len(self.x)
+
+    def _diagonal(self) -> np.ndarray:
+        """A view of P's diagonal, made again when P is another array (grown, shrunk, set)."""
+        if self._diag_of is not self.P:
+            self._diag_of, self._diag = self.P, diagonal(self.P)
+        return self._diag
 
     def _buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """Two n x n scratch arrays for the update, made again when the state's size changes."""
@@ -134,7 +142,7 @@ class KalmanFilter:
         if steps > 0.0:
             if self._q_free is None:
                 self._q_free = np.where(self.locked, 0.0, self.q)
-            diagonal(P)[...] += steps * self._q_free  # a view: P.flat[...] copied it out and back
+            self._diagonal()[...] += steps * self._q_free  # a view: P.flat[...] copied it out and back
         if Q_pose is not None:
             P[:3, :3] += Q_pose
 
@@ -187,7 +195,7 @@ class KalmanFilter:
         shift = min_eigenvalue - tol
         if shift != 0.0:
             Pf = Pf.copy()  # Pf - shift * I, without the identity's two n x n passes
-            diagonal(Pf)[...] -= shift
+            Pf.reshape(-1)[::len(Pf) + 1] -= shift  # a fresh copy is contiguous: a view
         try:
             np.linalg.cholesky(Pf)
         except np.linalg.LinAlgError:
