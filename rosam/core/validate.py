@@ -100,12 +100,7 @@ def _robot_range_problem(ev: RobotRangeEvent, limits: EventLimits) -> tuple[str,
             return "invalid robot id", f"dropped a robot-to-robot range at t={ev.t:.3f} with robot id {_short(rid)}"
     if ev.robot == ev.other:
         return "invalid robot id", f"dropped a range from robot {_short(ev.robot)} to itself at t={ev.t:.3f}"
-    if not _finite(ev.range) or ev.range < 0.0:
-        return "invalid range", f"dropped range {ev.range!r} between robots {ev.robot} and {ev.other} at t={ev.t:.3f}"
-    if ev.range > limits.max_range_m:
-        return "implausible range", (f"dropped range {ev.range:g} m between robots {ev.robot} and {ev.other} at "
-                                     f"t={ev.t:.3f} (over input.max_range_m = {limits.max_range_m:g})")
-    return None
+    return _range_value_problem(ev, f"between robots {ev.robot} and {ev.other}", limits)
 
 
 def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | None:
@@ -115,10 +110,16 @@ def _range_problem(ev: RangeEvent, limits: EventLimits) -> tuple[str, str] | Non
         return "invalid anchor id", (f"dropped a range at t={ev.t:.3f} with an anchor id of {len(ev.anchor)} "
                                      f"characters ({_short(ev.anchor)}; input.max_anchor_id_chars = "
                                      f"{limits.max_anchor_id_chars})")
+    return _range_value_problem(ev, f"to anchor {ev.anchor}", limits)
+
+
+def _range_value_problem(ev, ends: str, limits: EventLimits) -> tuple[str, str] | None:
+    """A range value that is not a distance (NaN, negative) or past ``max_range_m``; ``ends``
+    says what it joins, for the message."""
     if not _finite(ev.range) or ev.range < 0.0:
-        return "invalid range", f"dropped range {ev.range!r} to anchor {ev.anchor} at t={ev.t:.3f}"
+        return "invalid range", f"dropped range {ev.range!r} {ends} at t={ev.t:.3f}"
     if ev.range > limits.max_range_m:
-        return "implausible range", (f"dropped range {ev.range:g} m to anchor {ev.anchor} at t={ev.t:.3f} "
+        return "implausible range", (f"dropped range {ev.range:g} m {ends} at t={ev.t:.3f} "
                                      f"(over input.max_range_m = {limits.max_range_m:g})")
     return None
 
