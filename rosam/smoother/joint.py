@@ -30,7 +30,6 @@ from rosam.core.events import Event, OdometryEvent, RobotRangeEvent
 from rosam.core.se2 import integrate
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory
-from rosam.core.validate import usable
 
 from .graph import BetweenRecord, RobotRangeRecord, X, robot_range
 from .placement import Placement
@@ -52,6 +51,8 @@ class JointSmoother(Smoother):
     many_robots = True
 
     def __init__(self, config=None, context: EstimatorContext | None = None, robots: list | None = None):
+        """``robots``: the ids the source names (make_estimator's signature); each robot's
+        track is made as its first event comes."""
         context = context or EstimatorContext()
         super().__init__(config, context)
         self._ctx = context
@@ -64,7 +65,6 @@ class JointSmoother(Smoother):
         self._robot_stats: dict = {}
         self._marg: dict = {}  # robot -> (keyframe, updates, covariance)
         self._refined = False
-        self._announced = list(robots or [])
         self._t_solved: float | None = None  # the newest keyframe's time at the last update
 
     def _new_track(self, noise, start, start_cov, spill: bool):
@@ -73,30 +73,19 @@ class JointSmoother(Smoother):
         return MultiTrack(lambda robot, s, c: Track(cfg.window, cfg.odometry, noise, s, c, spill=spill))
 
     # ------------------------------------------------------------------ intake
-    def process(self, event: Event) -> None:
-        if self._t_last is not None and event.t < self._t_last:
-            self.stats.events_dropped += 1
-            return
-        if not usable(event):
-            self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
-            return
-        try:
-            self._route(event)
-            self._t_last = event.t
-        except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
-            self._error(e)
-
     def _route(self, event: Event) -> None:
+        """The event past the smoother's guard (process): to its robot, held or taken."""
         if isinstance(event, RobotRangeEvent):
             self._robot_range(event)
-            return
-        r = event.robot
-        if r not in self.track.tracks and r not in self._holds:
-            self._arrive(r)
-        if r in self._holds:
-            self._hold_robot(r, event)
         else:
-            self._take(r, event)
+            r = event.robot
+            if r not in self.track.tracks and r not in self._holds:
+                self._arrive(r)
+            if r in self._holds:
+                self._hold_robot(r, event)
+            else:
+                self._take(r, event)
+        self._t_last = event.t
 
     def _arrive(self, r) -> None:
         stated = self._stated.get(r, self._ctx.start_pose if not self._stated else None)
@@ -140,10 +129,9 @@ class JointSmoother(Smoother):
         if isinstance(hold, Placement):
             self._place(r, hold, event)
             return
-        lead_ready = bool(self.track.order) and not self.startup.active
         fix = hold.add(event)
-        if fix is None or not (lead_ready or not self.track.order):
-            return
+        if fix is None or (self.track.order and self.startup.active):
+            return  # a robot other than the first joins once the window runs
         start, cov = hold.gauge(*fix)
         del self._holds[r]
         held = hold.held
@@ -189,9 +177,7 @@ class JointSmoother(Smoother):
         if self._t_solved is not None and self.window.isam is not None and t - self._t_solved < interval:
             return
         self._t_solved = t
-        self._update_due = False
-        self.window.update()
-        self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
+        super()._solve_if_due()
 
     def _record(self, rec) -> None:
         if isinstance(rec, BetweenRecord) and rec.i != rec.j and \

@@ -139,10 +139,13 @@ class MultiTrack:
         for rec in self.tracks[robot].take(ev):
             yield self._renumber(robot, rec)
 
-    def newest_keyframes(self) -> list[int]:
-        """Each robot's newest keyframe (the window reads them back after each update: the
-        newest of all is one robot's only)."""
-        return [idx[-1] for idx in self._idx.values() if idx]
+    interleaved = True  # a robot's held ranges get keyframes at their own, older times
+
+    def other_newest(self) -> list[int]:
+        """Each robot's newest keyframe but the newest of all (the window reads them back and
+        takes their marginals too: the newest of all is one robot's only)."""
+        n = len(self.kf_pose)
+        return [idx[-1] for idx in self._idx.values() if idx and idx[-1] != n - 1]
 
     def set_kf_cov(self, k: int, cov) -> None:
         """Keyframe k's marginal, from the window: its robot's latest keyframe covariance

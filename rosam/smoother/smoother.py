@@ -87,18 +87,25 @@ class Smoother:
             self.stats.extra["invalid_events"] = self.stats.extra.get("invalid_events", 0) + 1
             return
         try:
-            if self.start_hold is not None:
-                self._hold(event)
-                return
-            for rec in self.track.take(event):
-                self._record(rec)
-            if self._update_due and self.window.worth_solving():
-                self._update_due = False
-                self.window.update()
-                self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
-            self._t_last = event.t
+            self._route(event)
         except Exception as e:  # noqa: BLE001 - process() must never raise; counted and kept
             self._error(e)
+
+    def _route(self, event: Event) -> None:
+        """The event past the guard: held until the start is fixed, else into the track."""
+        if self.start_hold is not None:
+            self._hold(event)
+            return
+        for rec in self.track.take(event):
+            self._record(rec)
+        self._solve_if_due()
+        self._t_last = event.t
+
+    def _solve_if_due(self) -> None:
+        if self._update_due and self.window.worth_solving():
+            self._update_due = False
+            self.window.update()
+            self.anchors.noise.after_update(self.window.isam, self.anchors, self.track)
 
     def _record(self, rec) -> None:
         if isinstance(rec, BetweenRecord):

@@ -76,6 +76,14 @@ class Track:
     def __len__(self) -> int:
         return len(self.kf_pose)
 
+    # One robot: keyframe times rise with their numbers, and the newest keyframe is the only
+    # robot's newest (robots.MultiTrack answers both otherwise for the window).
+    interleaved = False
+
+    def other_newest(self) -> list[int]:
+        """Keyframes that are a robot's newest, besides the newest of all: none here."""
+        return []
+
     # ------------------------------------------------------------------ intake
     def take(self, ev):
         """The records one event produces, in order: RangeRecords (a range placed on a

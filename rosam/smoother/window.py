@@ -58,7 +58,7 @@ class Window:
         self._solved: tuple[int, np.ndarray] | None = None  # (newest solved keyframe, its marginal)
         self.scale = ScaleFit(cfg, anchors, track)
         # Several robots (robots.py): keyframes marginalised above the window's oldest one
-        self._gone: set | None = set() if hasattr(track, "newest_keyframes") else None
+        self._gone: set | None = set() if track.interleaved else None
         self.cv = NativeCalibration(anchors, ranges) if cfg.range.scale_sigma_native >= 1 else JointCalibration(anchors, ranges)
 
     @staticmethod
@@ -282,9 +282,8 @@ class Window:
         self._pop_records()
         p = isam.calculateEstimatePose2(X(n - 1))
         pose = (p.x(), p.y(), p.theta())
-        newest = getattr(tr, "newest_keyframes", None)
-        for k in (newest() if newest is not None else ()):  # several robots: each one's newest too
-            if k != n - 1 and lo <= k < self.n_solved:
+        for k in tr.other_newest():  # several robots: each one's newest too
+            if lo <= k < self.n_solved:
                 q = isam.calculateEstimatePose2(X(k))
                 if math.isfinite(q.x() + q.y() + q.theta()):
                     tr.kf_pose[k] = (q.x(), q.y(), q.theta())
@@ -382,9 +381,8 @@ class Window:
             if np.all(np.isfinite(cov)):
                 self.track.kf_cov = cov
                 self._newest = (len(self.track) - 1, cov)
-            newest = getattr(self.track, "newest_keyframes", None)
-            for k in (newest() if newest is not None else ()):  # several robots: each one's newest
-                if self.lo <= k < min(self.n_solved, len(self.track) - 1):
+            for k in self.track.other_newest():  # several robots: each one's newest
+                if self.lo <= k < self.n_solved:
                     ck = self.isam.marginalCovariance(X(k))
                     if np.all(np.isfinite(ck)):
                         self.track.set_kf_cov(k, ck)
