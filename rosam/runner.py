@@ -221,6 +221,8 @@ def _finish(run: EstimatorRun, refine: bool) -> bool:
     run.wall_s += time.perf_counter() - t0
     run.final = _call(run, "final_trajectory", est.final_trajectory)
     run.final_estimate = _call(run, "estimate", est.estimate)
+    if run.robots:
+        _robot_finals(run)
     cut = False
     if refine and hasattr(est, "refine"):
         t0 = time.perf_counter()
@@ -237,13 +239,20 @@ def _finish(run: EstimatorRun, refine: bool) -> bool:
     return cut
 
 
-def _finish_robots(run: EstimatorRun) -> None:
-    """Each robot's final and refined trajectories and stats, the first robot's included."""
+def _robot_finals(run: EstimatorRun) -> None:
+    """Each robot's final trajectory, the first robot's included: read before the refine,
+    which moves the keyframes the final trajectory is read from."""
     est: Any = run.estimator  # an estimator of several robots (rosam.multirobot.ManyRobots)
     run.robots = {run.lead: RobotRun(run.online, run._online_cov), **run.robots}
     for r in est.robots():
+        run.robots.setdefault(r, RobotRun()).final = _call(run, "final_trajectory", est.final_trajectory_of, r)
+
+
+def _finish_robots(run: EstimatorRun) -> None:
+    """Each robot's refined trajectory, estimate and stats."""
+    est: Any = run.estimator
+    for r in est.robots():
         rr = run.robots.setdefault(r, RobotRun())
-        rr.final = _call(run, "final_trajectory", est.final_trajectory_of, r)
         rr.refined = _call(run, "refine", est.refined_of, r) if run.refined is not None else None
         rr.estimate = _call(run, "estimate", est.estimate_of, r)
         stats = _call(run, "stats", est.stats_of, r)

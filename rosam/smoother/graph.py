@@ -90,6 +90,33 @@ def robot_range(rec: RobotRangeRecord):
     return F.robot_range_factor(X(rec.ka), rec.offset_a, X(rec.kb), rec.offset_b, rec.z, rec.noise)
 
 
+def Y(n: int) -> int:
+    """The batch's stand-in for robot-range n's far end (y<n>): robot b's pose moved to its
+    sensor (robot_range_native)."""
+    return (ord("y") << 56) | n
+
+
+# How tight the stand-in is held to its pose, as a fraction of the range's own sigma: it moves
+# by about TIE**2 sigma per sigma of range residual, far below anything the range resolves,
+# and the tie's stiffness (1 / TIE**2 times the range's) is well within double precision.
+_TIE = 1e-3
+
+
+def robot_range_native(rec: RobotRangeRecord, n: int, kf_pose: np.ndarray, values: gtsam.Values) -> list:
+    """The range between two robots as native factors, for batches over the whole log: a
+    Python CustomFactor is handed a copy of every value of the graph at each call, so over a
+    whole log its cost grows with the log squared. Robot b's sensor becomes a pose of its own,
+    Y(n) = X(kb) (+) offset_b, held there by a stiff between factor; the range is gtsam's
+    RangeFactorWithTransformPose2 from robot a's sensor to it. The same cost as
+    ``robot_range`` up to the tie (see _TIE); ``values`` gets Y(n)'s start."""
+    ob = gtsam.Pose2(float(rec.offset_b[0]), float(rec.offset_b[1]), 0.0)
+    values.insert(Y(n), gtsam.Pose2(*map(float, kf_pose[rec.kb])).compose(ob))
+    tie = gtsam.noiseModel.Diagonal.Sigmas(np.array([_TIE * rec.sigma, _TIE * rec.sigma, _TIE]))
+    return [gtsam.BetweenFactorPose2(X(rec.kb), Y(n), ob, tie),
+            gtsam.RangeFactorWithTransformPose2(X(rec.ka), Y(n), float(rec.z), rec.noise,
+                                                gtsam.Pose2(float(rec.offset_a[0]), float(rec.offset_a[1]), 0.0))]
+
+
 class NoiseCache:
     """Robust range noise models, shared between factors of (nearly) equal sigma."""
 
@@ -276,17 +303,23 @@ class RangeFactors:
         return range_factor(rec, a.index[rec.anchor], a.key(rec.anchor), self.noise)
 
 
-def motion_graph(track, log: Log, anchors) -> gtsam.NonlinearFactorGraph:
+def motion_graph(track, log: Log, anchors, native: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
     """The gauge prior, every odometry factor, the known anchors' priors and the ranges
-    between robots: the part of the whole-log graph without a range to an anchor in it."""
+    between robots: the part of the whole-log graph without a range to an anchor in it.
+    ``native``: the ranges between robots as native factors (robot_range_native), their
+    stand-ins' starts put in these values."""
     g = gtsam.NonlinearFactorGraph()
     g.add(F.pose_prior(X(0), track.start, track.start_cov))
     for rec in log.betweens:
         g.add(between(rec))
     for a, (xy, cov) in anchors.prior.items():
         g.add(F.anchor_prior(L(anchors.index[a]), xy, cov))
-    for rec in log.robot_ranges:  # between poses, as odometry is: no anchor, no calibration
-        g.add(robot_range(rec))
+    for n, rec in enumerate(log.robot_ranges):  # between poses, as odometry is: no anchor, no calibration
+        if native is None:
+            g.add(robot_range(rec))
+        else:
+            for f in robot_range_native(rec, n, track.kf_pose, native):
+                g.add(f)
     return g
 
 

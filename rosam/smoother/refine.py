@@ -280,7 +280,7 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
     calib0 = np.array([anchors.calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
     r = cfg.range
     result, graph, calib, covs, n_outer = alternating_refine(
-        motion_graph(track, log, anchors), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
+        motion_graph(track, log, anchors, native=v), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
         np.array([1.0, 0.0]), hold.cov() if hold.held else anchors.calib_prior_cov(),
         calibrate=r.calibrate and not hold.held, max_outer=cfg.refine.max_outer,
         max_iterations=cfg.refine.max_iterations, deadline=deadline, budget=budget)
