@@ -59,11 +59,7 @@ class Placement:
         rs = [(t, a, corrected(a, z), p) for t, a, z, p in self.ranges if a in anchors]
         if len({a for _, a, _, _ in rs}) < 3:
             return None
-        finder = StartFinder(anchors, window_s=self.fix_window_s, range_sigma=range_sigma)
-        fix = None
-        for t, a, z, _ in rs:
-            f = finder.add(RangeEvent(t, a, z))
-            fix = f if f is not None else fix
+        fix = self._newest_fix(anchors, rs, range_sigma)
         if fix is None or not np.all(np.isfinite(fix.xy)):
             return None
         q_f = rs[-1][3]  # the own pose at the newest range: the fix is of about then
@@ -82,3 +78,17 @@ class Placement:
         cov[:2, :2] = m.shift_cov + cov[:2, :2]
         cov[2, 2] = m.turn_sigma ** 2
         return compose(at_fix, _between(q_f, self.pose)), cov
+
+    def _newest_fix(self, anchors: dict, rs: list, range_sigma: float):
+        """The fix on the newest ranges that give one: the one a StartFinder fed every range
+        would end with, found from the newest back (a fit is the cost; the first that holds
+        ends the search)."""
+        for i in range(len(rs) - 1, -1, -1):
+            t_i = rs[i][0]
+            finder = StartFinder(anchors, window_s=self.fix_window_s, range_sigma=range_sigma)
+            window = [r for r in rs[:i + 1] if t_i - r[0] <= self.fix_window_s]
+            for n, (t, a, z, _) in enumerate(window):
+                fix = finder.add(RangeEvent(t, a, z), fit=n == len(window) - 1)
+            if fix is not None:
+                return fix
+        return None
