@@ -2,6 +2,13 @@
 2-sigma ellipse, anchors with theirs), position error, innovations per anchor, ranges used
 and rejected, in the palette and layout of ``rosam.report.palette`` / ``viewer_layout``.
 
+Several tags: each estimator draws every tag in its colour, one entity per tag
+(``map/NAME/tag_ID/...``: trail, pose labelled ``NAME ID``, ellipse; its innovations and counts
+under ``innovation/NAME/tag_ID`` and ``ranges/NAME/tag_ID``). A stream that names no tag keeps
+the one-robot paths (``map/NAME/...``). The estimated anchors are drawn from each estimator's
+first tag only (every tag's copy maps the same anchors: thirty tags' would bury the map), and
+the error against ``--gt`` is the first tag's (a --gt file is one path).
+
 ``make_viewer("none")`` gives a viewer that does nothing, so the loop never asks
 ``if visualize:``. rerun is imported only for ``web`` / ``spawn``. A viewer error disables the
 viewer with one message; it never stops the estimators. What is sent is bounded so a modest
@@ -23,6 +30,7 @@ from rosam.core.errors import RosamError
 from rosam.live.viewer_layout import TIMELINE, blueprint, legend
 from rosam.report import rerun_style as style
 from rosam.report.palette import POINT_PT, TRUTH_COLOR, estimator_color, shades
+from rosam.results import robot_file_id
 
 ALIGN_EVERY_S = 5.0  # how often the truth alignment is refitted (frames without known anchors)
 TRUTH_POLL_S = 2.0
@@ -32,16 +40,20 @@ BATCH_S = 0.25  # the SDK sends what was logged this often  # a --gt file writte
 class NullViewer:
     def anchors(self, known) -> None: ...
     def ranges(self, t: float, events) -> None: ...
-    def pose(self, name: str, estimate, stats=None) -> None: ...
+    def pose(self, name: str, estimate, stats=None, robot: str | None = None) -> None: ...
     def close(self) -> None: ...
 
 
 @dataclass
 class Track:
-    """One estimator's state in the view."""
+    """One estimator's state in the view, for one tag (``robot``; None: a stream naming none)."""
 
     color: str
     trail: deque
+    path: str = ""  # the entity path under which its map parts go (map/NAME or map/NAME/tag_ID)
+    label: str = ""
+    sub: str = ""  # "" or "/tag_ID": where its series go under innovation/NAME and ranges/NAME
+    first: bool = True  # the estimator's first tag: its anchors are drawn, its error is scored
     last: object = None  # the Estimate before the newest batch: innovations are against it
     due: dict = field(default_factory=dict)  # what -> data time it may be sent again
     counts: tuple | None = None  # (t, used, rejected) at the last rate sample
@@ -74,7 +86,8 @@ class RerunViewer(NullViewer):
             self.web = serve_web(rr, self.rec, host, live.viewer_grpc_port, live.viewer_web_port,
                                  live.viewer_memory_limit, bp, err)
             print(f"rosam live: web viewer at {self.web.url}", file=err, flush=True)
-        self.tracks = {n: Track(estimator_color(n, self.names), deque(maxlen=live.viewer_trail)) for n in self.names}
+        self.tracks: dict[tuple[str, str | None], Track] = {}  # (estimator, tag) -> its track, as tags appear
+        self.robots: list = []  # the tags drawn so far, in order
         self.known: list = []
         self.t0: float | None = None
         self.ok = True
@@ -98,8 +111,8 @@ class RerunViewer(NullViewer):
     def ranges(self, t, events) -> None:
         self._guard(self._ranges, t, events)
 
-    def pose(self, name, estimate, stats=None) -> None:
-        self._guard(self._pose, name, estimate, stats)
+    def pose(self, name, estimate, stats=None, robot=None) -> None:
+        self._guard(self._pose, name, estimate, stats, robot)
 
     def close(self) -> None:
         try:
@@ -188,7 +201,9 @@ class RerunViewer(NullViewer):
         for e in events:
             if not hasattr(e, "anchor"):
                 continue
-            for name, tr in self.tracks.items():
+            for (name, robot), tr in self.tracks.items():
+                if robot != e.robot:
+                    continue
                 est = tr.last
                 if est is None or e.anchor not in est.anchors:
                     continue
@@ -196,8 +211,8 @@ class RerunViewer(NullViewer):
                     continue
                 a = np.asarray(est.anchors[e.anchor].xy, dtype=float)[:2]
                 predicted = float(est.calibration.predict(e.anchor, math.dist(est.pose[:2], a)))
-                self._scalar(tr, f"innovation/{name}/{e.anchor}", e.range - predicted, f"{name} {e.anchor}",
-                             self._anchor_color(tr, e.anchor))
+                self._scalar(tr, f"innovation/{name}{tr.sub}/{e.anchor}", e.range - predicted,
+                             f"{tr.label} {e.anchor}", self._anchor_color(tr, e.anchor))
 
     def _anchor_color(self, tr: Track, anchor: str) -> str:
         if anchor not in tr.anchor_shade:
@@ -212,8 +227,21 @@ class RerunViewer(NullViewer):
         self.rec.log(path, self.rr.Scalars(float(value)))
 
     # ------------------------------------------------------------------ poses
-    def _pose(self, name, est, stats) -> None:
-        tr = self.tracks.get(name)
+    def _track(self, name: str, robot) -> Track | None:
+        if name not in self.names:
+            return None
+        tr = self.tracks.get((name, robot))
+        if tr is None:
+            if robot not in self.robots:
+                self.robots.append(robot)
+            sub = "" if robot is None else f"/tag_{robot_file_id(robot)}"
+            tr = Track(estimator_color(name, self.names), deque(maxlen=self.live.viewer_trail), f"map/{name}{sub}",
+                       name if robot is None else f"{name} {robot}", sub, robot == self.robots[0])
+            self.tracks[(name, robot)] = tr
+        return tr
+
+    def _pose(self, name, est, stats, robot=None) -> None:
+        tr = self._track(name, robot)
         if tr is None:
             return
         rr, lv, t = self.rr, self.live, float(est.t)
@@ -224,18 +252,19 @@ class RerunViewer(NullViewer):
         if self._due(tr, "point", t, lv.viewer_trail_step_s):
             tr.trail.append(xy)
         if len(tr.trail) >= 2 and self._due(tr, "trail", t, 1.0 / lv.viewer_trail_hz):
-            self.rec.log(f"map/{name}/trail", style.path(rr, np.array(tr.trail), tr.color, "final"))
+            self.rec.log(f"{tr.path}/trail", style.path(rr, np.array(tr.trail), tr.color, "final"))
         if self._due(tr, "pose", t, 1.0 / lv.viewer_pose_hz):
-            # the pose marker carries the estimator's name in its colour: the map's own legend
-            self.rec.log(f"map/{name}/pose", rr.Points2D([xy], colors=[style.rgba(tr.color)], labels=[name],
+            # the pose marker carries the estimator's name (and the tag's) in its colour: the map's own legend
+            self.rec.log(f"{tr.path}/pose", rr.Points2D([xy], colors=[style.rgba(tr.color)], labels=[tr.label],
                                                          show_labels=True, draw_order=8.0,
                                                          radii=[style.radius(rr, POINT_PT["pose"])]))
             cov = None if est.cov is None else np.asarray(est.cov, dtype=float)[:2, :2]
             ring = style.ellipses(rr, [(xy, cov)], tr.color, draw_order=8.0)
             if ring is not None:
-                self.rec.log(f"map/{name}/pose_2sigma", ring)
-            self._error(name, tr, t, xy)
-        if est.anchors and self._due(tr, "anchors", t, 1.0):
+                self.rec.log(f"{tr.path}/pose_2sigma", ring)
+            if tr.first:
+                self._error(name, tr, t, xy)
+        if tr.first and est.anchors and self._due(tr, "anchors", t, 1.0):
             self._estimated_anchors(name, tr, est)
         if stats is not None and self._due(tr, "counts", t, 1.0):
             self._counts(name, tr, t, stats)
@@ -253,8 +282,8 @@ class RerunViewer(NullViewer):
         now = (t, stats.ranges_used, stats.ranges_rejected)
         if tr.counts is not None and t > tr.counts[0]:
             dt = t - tr.counts[0]
-            self._scalar(tr, f"ranges/{name}/used", (now[1] - tr.counts[1]) / dt, f"{name} used", tr.color)
-            self._scalar(tr, f"ranges/{name}/rejected", (now[2] - tr.counts[2]) / dt, f"{name} rejected",
+            self._scalar(tr, f"ranges/{name}{tr.sub}/used", (now[1] - tr.counts[1]) / dt, f"{tr.label} used", tr.color)
+            self._scalar(tr, f"ranges/{name}{tr.sub}/rejected", (now[2] - tr.counts[2]) / dt, f"{tr.label} rejected",
                          style.kind_color(tr.color, "refined"), points=True)
         tr.counts = now
 

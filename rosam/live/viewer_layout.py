@@ -41,7 +41,9 @@ def legend(names: list[str], has_truth: bool, aligned: bool, trail_note: str):
     for n in names:
         entries.append((estimator_color(n, names), f"**{n}**: trail, pose with 2-sigma ellipse, "
                                                    "anchors with 2-sigma ellipses; series: one shade per anchor"))
-    notes = [trail_note, "innovation: a range minus the range predicted from the estimate before it"]
+    notes = [trail_note, "innovation: a range minus the range predicted from the estimate before it",
+             "several tags: each estimator draws each tag (its pose labelled with the tag's id), "
+             "and its anchors and error as its first tag's copy has them"]
     if has_truth:
         notes.append("error after a rigid alignment on the path so far" if aligned
                      else "error in the known anchors' frame (no alignment)")
