@@ -112,6 +112,16 @@ class MakerfabsParser(LineParser):
         return out
 
 
-def encode(t: float, ranges: dict[str, float], **_) -> bytes:
+def encode(t: float, ranges: dict[str, float], seq: int = 0, tag_id: str | None = None, **_) -> bytes:
+    """DW1000Ranging lines keyed by short address; with ``tag_id``, one AT+RANGE report of that
+    tag keyed by anchor index "0".."7" (the multi-tag module)."""
+    if tag_id is not None:
+        cm = [0] * N_ANCHORS
+        for a, r in ranges.items():
+            cm[int(a)] = max(0, round(r * CM))
+        mask = sum(1 << int(a) for a in ranges)
+        rssi = ",".join("-80.50" if mask >> i & 1 else "0.00" for i in range(N_ANCHORS))
+        return (f"AT+RANGE=tid:{tag_id},mask:{mask:02x},seq:{seq & 0xFF},range:({','.join(map(str, cm))}),"
+                f"rssi:({rssi})\r\n").encode()
     return b"".join(f"from: {a}\t Range: {r:.2f} m\t RX power: -80.50 dBm\r\n".encode()
                     for a, r in ranges.items())

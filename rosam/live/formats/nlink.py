@@ -34,7 +34,10 @@ distance no lower than the near-range margin). A Tag_Frame0 whose byte 3 is no L
 is V1.2's (its distances are where today's are). A frame that fails is refused whole, counted
 as a frame of unknown layout: once one field is misread none of it is trusted.
 Node_Frame2/3/5 give each range's first-path and total received power (fp_rssi, rx_rssi, in
--0.5 dBm steps), kept as the range's signal.
+-0.5 dBm steps), kept as the range's signal. Their nodes carry their role: a tag's (or DR-mode
+node's) distance to another tag or node is a tag-to-tag distance (``RobotRangeEvent``, from the
+sender to the node), a distance between two anchors is skipped and noted, and any other pair is
+a tag-to-anchor range.
 
 Every frame but Anchor_Frame0 ends in a checksum (sum of the other bytes mod 256). Framing
 resynchronises on the next 0x55 after a bad frame; skipped bytes are counted once per run of
@@ -46,7 +49,7 @@ from __future__ import annotations
 
 import struct
 
-from rosam.core.events import RangeEvent, Signal
+from rosam.core.events import RangeEvent, RobotRangeEvent, Signal
 
 from .base import LINKTRACK_SPAN_M, NEAR_RANGE_MARGIN_M, Parser
 
@@ -55,7 +58,8 @@ HEADER = b"\x55\x01"
 DIS_OFFSET = 22
 N_ANCHORS = 8
 ANCHOR_FRAME_LEN, ANCHOR_TAIL = 896, 0xEE
-ROLE_ANCHOR, ROLE_TAG, ROLE_CONSOLE = 1, 2, 3
+ROLE_NODE, ROLE_ANCHOR, ROLE_TAG, ROLE_CONSOLE = 0, 1, 2, 3
+MOBILE_ROLES = (ROLE_NODE, ROLE_TAG)  # what moves: a tag, or a node of distributed ranging (DR mode)
 V12_RESERVED = 0  # V1.2 Anchor_Frame0 slot byte 1 (the vendor's V1.2 frame has 0 in every used slot)
 V12_GROUPS, V12_NO_ANCHOR = 4, 0xFF
 MAX_ROLE = 6  # linktrack_role_e: node, anchor, tag, console, dt master, dt slave, monitor
@@ -269,10 +273,18 @@ class NlinkParser(Parser):
             self._check_mm(mm)
             if mm <= 0:
                 continue
-            # A tag lists the anchors it ranged to; an anchor (console mode) lists the tags.
-            anchor, tag = (me, other) if role == ROLE_ANCHOR else (other, me)
+            # A tag lists the anchors it ranged to; an anchor (console mode) lists the tags. Each
+            # listed node says its role: a tag (or a DR-mode node) listed by a tag is a distance
+            # between two tags, one between two anchors is no robot's.
             signal = Signal.of(rx_dbm=frame[at + 4] / -2.0, fp_dbm=frame[at + 3] / -2.0)
-            out.append(RangeEvent(t, str(anchor), mm / 1000.0, robot=str(tag), signal=signal))
+            mobile = role in MOBILE_ROLES, frame[o] in MOBILE_ROLES
+            if all(mobile):
+                out.append(RobotRangeEvent(t, str(me), str(other), mm / 1000.0, signal=signal))
+            elif not any(mobile) and role == frame[o] == ROLE_ANCHOR:
+                self.note("nlink: anchor-to-anchor distance", "nlink: skipped a distance between two anchors")
+            else:
+                anchor, tag = (me, other) if role == ROLE_ANCHOR else (other, me)
+                out.append(RangeEvent(t, str(anchor), mm / 1000.0, robot=str(tag), signal=signal))
         return out
 
     def _node_frame4(self, frame: bytes, t: float):
@@ -293,11 +305,12 @@ class NlinkParser(Parser):
         return out
 
 
-def encode(t: float, ranges: dict[str, float], tag: tuple[float, float, float] | None = None, **_) -> bytes:
-    """One Tag_Frame0 with ``ranges`` keyed by anchor index "0".."7"."""
+def encode(t: float, ranges: dict[str, float], tag: tuple[float, float, float] | None = None,
+           tag_id: str = "0", **_) -> bytes:
+    """One Tag_Frame0 of tag ``tag_id`` with ``ranges`` keyed by anchor index "0".."7"."""
     f = bytearray(FRAME_LEN)
     f[0:2] = HEADER
-    f[3] = 2  # role: tag
+    f[2], f[3] = int(tag_id), ROLE_TAG
     if tag:
         for j, v in enumerate(tag):
             f[4 + 3 * j: 7 + 3 * j] = (int(round(v * 1000)) & 0xFFFFFF).to_bytes(3, "little")
@@ -306,4 +319,23 @@ def encode(t: float, ranges: dict[str, float], tag: tuple[float, float, float] |
         f[DIS_OFFSET + 3 * k: DIS_OFFSET + 3 * k + 3] = (max(0, int(round(r * 1000))) & 0x7FFFFF).to_bytes(3, "little")
     struct.pack_into("<I", f, 108, int(t * 1000) & 0xFFFFFFFF)  # local_time, ms
     f[127] = sum(f[:127]) & 0xFF
+    return bytes(f)
+
+
+def encode_node_frame2(t: float, me: str, nodes: list[tuple[int, str, float]], role: int = ROLE_TAG) -> bytes:
+    """One Node_Frame2 of node ``me`` (``role``) listing ``nodes`` as (role, id, distance m): a
+    tag's distances to other tags are how LinkTrack reports tag-to-tag ranges."""
+    count_at, first, size, _ = NODE_FRAMES[0x04]
+    f = bytearray(first + size * len(nodes) + 1)
+    f[0:2] = b"\x55\x04"
+    f[2:4] = len(f).to_bytes(2, "little")
+    f[4], f[5] = role, int(me)
+    struct.pack_into("<I", f, 6, int(t * 1000) & 0xFFFFFFFF)  # system_time, ms
+    f[count_at] = len(nodes)
+    for i, (r, node, d) in enumerate(nodes):
+        o = first + i * size
+        f[o], f[o + 1] = r, int(node)
+        f[o + 2:o + 5] = (max(0, round(d * 1000)) & 0x7FFFFF).to_bytes(3, "little")
+        f[o + 5], f[o + 6] = 160, 150  # fp_rssi, rx_rssi: -80 and -75 dBm in -0.5 dBm steps
+    f[-1] = sum(f[:-1]) & 0xFF
     return bytes(f)

@@ -90,12 +90,12 @@ class Trek1000Parser(LineParser):
         return int(f[1], 16), mm, whos[0].group(2), rx, False
 
 
-def encode(t: float, ranges: dict[str, float], seq: int = 0, **_) -> bytes:
-    """``ranges`` keyed by anchor index "0".."3"."""
+def encode(t: float, ranges: dict[str, float], seq: int = 0, tag_id: str = "0", **_) -> bytes:
+    """``ranges`` keyed by anchor index "0".."3", measured by tag number ``tag_id``."""
     mask, mm = 0, [0, 0, 0, 0]
     for a, r in ranges.items():
         i = int(a)
         mask |= 1 << i
         mm[i] = max(0, int(round(r * 1000)))
     fields = " ".join(f"{v:08x}" for v in mm)
-    return f"mc {mask:02x} {fields} {seq & 0xFFFF:04x} {seq & 0xFF:02x} {int(t * 1000) & 0xFFFFFFFF:08x} a0:0\r\n".encode()
+    return f"mc {mask:02x} {fields} {seq & 0xFFFF:04x} {seq & 0xFF:02x} {int(t * 1000) & 0xFFFFFFFF:08x} a{tag_id}:0\r\n".encode()
