@@ -74,10 +74,8 @@ def _say(prefix: str):
 
 
 class DeviceFileSource(Source):
-    """A finite source of device bytes decoded by ``StreamDecoder``; subclasses give the chunks.
-    ``every_tag``: every tag's ranges, each naming its tag, unless ``live.tag`` picks one."""
-
-    every_tag = False
+    """A finite source of device bytes decoded by ``StreamDecoder``; subclasses give the chunks:
+    every tag's ranges, each naming its tag, unless ``live.tag`` / ``live.tags`` pick some."""
 
     def __init__(self, path: Path, meta: SourceMeta, device_format: str, live: LiveConfig,
                  file_anchors: list[KnownAnchor] = ()):
@@ -86,7 +84,7 @@ class DeviceFileSource(Source):
         self.file_anchors = list(file_anchors)
 
     def decoder(self, problems: Problems, notice=None) -> StreamDecoder:
-        return StreamDecoder(self.device_format, self.live, self.file_anchors, problems, notice, self.every_tag)
+        return StreamDecoder(self.device_format, self.live, self.file_anchors, problems, notice)
 
     def chunks(self, problems: Problems):
         """(t, port, bytes) chunks, or (t, port, None) for "reopened" markers, or None for a
@@ -133,6 +131,11 @@ class RecordingSource(DeviceFileSource):
             self.meta.start_pose = None if sp is None else tuple(float(v) for v in sp)[:3]
         except (TypeError, ValueError):
             raise SourceError(f"{path}: malformed start_pose in the recording header") from None
+        # as the live run had them: the start pose is the lead tag's, tags named up front run jointly
+        self.lead = dec.tags.lead
+        if self.lead is not None and self.meta.start_pose is not None:
+            self.meta.start_poses = {self.lead: self.meta.start_pose}
+        self.meta.robots = list(dec.tags.wanted or []) if len(live.tags or []) > 1 else []
 
     def chunks(self, problems: Problems):
         sessions = 0
@@ -162,8 +165,6 @@ class CaptureSource(DeviceFileSource):
     """A raw byte capture: the k-th record that carried ranges is stamped k / rate. Every tag's
     ranges, each naming its tag (``?tag=ID``: that tag's alone); a capture of several tags says
     so in ``meta.robots``."""
-
-    every_tag = True
 
     def pieces(self) -> list[bytes]:
         data = self.data
@@ -231,7 +232,7 @@ def open_capture(arg, options, config) -> Source:
     for msg in notes:
         say(msg)
     src.meta.known_anchors = dec.anchors_at_start or []
-    if dec.tags.every and len(dec.tags.seen) > 1:  # several tags kept: a multi-robot source (one tag stays a one-robot one)
+    if dec.tags.wanted is None and len(dec.tags.seen) > 1:  # several tags kept: a multi-robot source (one tag stays a one-robot one)
         src.meta.robots = list(dec.tags.seen)
         say(f"{len(dec.tags.seen)} tags: {', '.join(dec.tags.seen)} (?tag=ID keeps one)")
     return src
@@ -265,7 +266,7 @@ def replay_poses(recording_path, config, names: list[str]) -> list[dict]:
     header = json.loads(Path(recording_path).read_text(encoding="latin-1").split("\n", 1)[0])
     src = open_recording(recording_path, header, config)
     bank = EstimatorBank(names, config, src.problems, start_pose=src.meta.start_pose)
-    bank.start(src.meta.known_anchors)
+    bank.start(src.meta.known_anchors, src.lead, src.meta.robots or None)
     for b in replay_batches(src):
         bank.feed(b)
     return bank.poses

@@ -53,7 +53,7 @@ class FakeEstimator:
 
 
 def _bank(monkeypatch, fakes: dict, **kw) -> tuple[LaneBank, io.StringIO]:
-    monkeypatch.setattr(bank_module, "make_estimator", lambda name, config, ctx: fakes[name])
+    monkeypatch.setattr(bank_module, "make_estimator", lambda name, config, ctx, robots=None: fakes[name])
     out = io.StringIO()
     bank = LaneBank(list(fakes), None, Problems(), out=out, **kw)
     bank.start([])
@@ -167,7 +167,7 @@ def test_lanes_and_the_bank_on_the_callers_thread_print_the_same_lines_per_estim
     _feed_all(lanes, batches)
     assert lanes.wait_idle(BOUND_S)
     fakes = {m: FakeEstimator(m) for m in names}
-    monkeypatch.setattr(bank_module, "make_estimator", lambda name, config, ctx: fakes[name])
+    monkeypatch.setattr(bank_module, "make_estimator", lambda name, config, ctx, robots=None: fakes[name])
     plain_out = io.StringIO()
     plain = EstimatorBank(names, None, Problems(), out=plain_out)
     plain.start([])

@@ -243,17 +243,17 @@ def test_trek1000_variants_and_tags():
     assert not p.problems
 
 
-def test_decoder_follows_one_tag_and_counts_the_others():
+def test_decoder_keeps_every_tag_or_the_one_picked_and_counts_the_others():
     notes = []
     lines = (b"mc 03 000003e8 000007d0 00000000 00000000 0001 01 00000000 a0:0\r\n"
              b"mc 03 00000bb8 00000fa0 00000000 00000000 0001 01 00000000 a1:0\r\n") * 2
-    dec = StreamDecoder("trek1000", LiveConfig(), problems=Problems(), notice=notes.append)
-    ev = dec.decode(1.0, "uwb", lines)
-    assert {e.robot for e in ev} == {"0"} and len(ev) == 4
-    assert dec.tags.others == {"1": 4} and dec.problems.counts["ranges from another tag"] == 4
-    assert any("following tag 0" in n for n in notes)
-    picked = StreamDecoder("trek1000", LiveConfig(tag="1"), problems=Problems())
+    every = StreamDecoder("trek1000", LiveConfig(), problems=Problems())
+    assert [e.robot for e in every.decode(1.0, "uwb", lines)] == ["0", "0", "1", "1"] * 2
+    assert not every.tags.others and list(every.tags.seen) == ["0", "1"]
+    picked = StreamDecoder("trek1000", LiveConfig(tag="1"), problems=Problems(), notice=notes.append)
     assert [e.range for e in picked.decode(1.0, "uwb", lines)] == [3.0, 4.0, 3.0, 4.0]
+    assert picked.tags.others == {"0": 4} and picked.problems.counts["ranges from another tag"] == 4
+    assert any("ranges of tag 0 are left out: following tag 1" in n for n in notes)
 
 
 def test_dw1000ranging_negative_range_is_clamped_and_counted():

@@ -18,12 +18,18 @@ def add_parser(sub) -> None:
     from rosam.live.formats import AUTO, FORMATS
     p = sub.add_parser("live", help="run the estimators on a live serial UWB stream",
                        description="Read a UWB device on a serial port, run the estimators on its "
-                                   "ranges and print one JSON pose per estimator per line on stdout.")
+                                   "ranges and print one JSON pose per estimator (per tag) per line on stdout.")
     p.add_argument("--port", required=True, help="serial device path (e.g. /dev/ttyACM0)")
     p.add_argument("--format", default=AUTO, choices=[AUTO, *sorted(FORMATS)],
                    help="device output format (default auto: found in the first bytes, and said)")
-    p.add_argument("--tag", metavar="ID", help="follow this tag when the stream carries several "
-                                                "(default: the first seen; the others are counted)")
+    tags = p.add_mutually_exclusive_group()
+    tags.add_argument("--tag", metavar="ID", help="follow this one tag when the stream carries several "
+                                                   "(default: every tag, each from its first range; the others "
+                                                   "are counted)")
+    tags.add_argument("--tags", metavar="A,B,...", help="follow these tags, named up front: an estimator with a "
+                                                        "joint form estimates them together (live.tags)")
+    p.add_argument("--odom-tag", metavar="ID", help="whose the --odom-port lines are when the ranges name tags "
+                                                    "(default: the followed tag, else the first seen)")
     p.add_argument("--tag-height", type=float, metavar="M", help="tag antenna height (m) for 3-D ranges "
                                                                 "(default: the device's own, else estimated)")
     p.add_argument("--baud", type=int, default=None, help="baud rate (default: live.baud, 115200)")
@@ -53,6 +59,18 @@ def add_parser(sub) -> None:
 def estimator_names(text: str) -> list[str]:
     from rosam.estimators import parse_estimator_names
     return ["rosam", "ekf"] if text == "both" else parse_estimator_names(text)
+
+
+def parse_tags(text: str | None) -> list[str] | None:
+    from rosam.core.errors import RosamError
+    if text is None:
+        return None
+    tags = [t.strip() for t in text.split(",") if t.strip()]
+    if not tags:
+        raise RosamError(f"--tags must name at least one tag id (A,B,...), got {text!r}")
+    if len(set(tags)) != len(tags):  # one id is one tag: naming it twice is a typo
+        raise RosamError(f"--tags names a tag twice: {text!r}")
+    return tags
 
 
 def parse_pose(text: str | None):
@@ -100,6 +118,7 @@ def main(args) -> int:
     live = _light_live(args.config)
     anchors = read_anchors(args.anchors, live.anchor_sigma) if args.anchors else []
     start_pose = parse_pose(args.start_pose)
+    tags = parse_tags(args.tags)
     check_start(args.odom_port, start_pose, anchors, args.duration, args.baud, args.tum_dir, args.record)
     if args.bag_out:
         from rosam.bagout import check_name
@@ -110,7 +129,10 @@ def main(args) -> int:
         from rosam.live.loop import LiveOptions, run_live
 
         config = load_config(args.config)
-        changes = {k: v for k, v in (("tag", args.tag), ("tag_height", args.tag_height)) if v is not None}
+        changes = {k: v for k, v in (("tag", args.tag), ("tags", tags), ("odom_tag", args.odom_tag),
+                                     ("tag_height", args.tag_height)) if v is not None}
+        if args.tag is not None:  # --tag on the command line wins over a config file's tags list
+            changes["tags"] = None
         config = dataclasses.replace(config, live=dataclasses.replace(config.live, **changes))
         opts = LiveOptions(port=args.port, device_format=args.format, estimators=estimator_names(args.estimator),
                            baud=args.baud, anchors=anchors, odom_port=args.odom_port, record=args.record,

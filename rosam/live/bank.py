@@ -1,5 +1,10 @@
-"""The estimators of a live run or a replay, fed batch by batch: one pose per estimator per
-batch, as a JSON line on ``out`` (flushed), to the viewer and the bag.
+"""The estimators of a live run or a replay, fed batch by batch: after each batch, one pose per
+estimator for each tag the batch named (one per batch in a stream that names no tag), as a JSON
+line on ``out`` (flushed), to the viewer and, the first tag's, to the bag.
+
+Several tags: each estimator is ``make_estimator``'s, so one copy per tag (rosam.multirobot.PerRobot,
+a tag added when its first range comes), or the joint form when the tags were named up front
+(``live.tags``). Every copy of an estimator runs on that estimator's thread, in event order.
 
 ``EstimatorBank`` feeds them in turn on the caller's thread (replays, tests). ``LaneBank``,
 the live loop's, gives each estimator a thread of its own fed by a bounded inbox, so one
@@ -22,11 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from rosam.core.events import OdometryEvent
 from rosam.core.source import EstimatorContext, KnownAnchor, Problems
 from rosam.core.stream import checked_events
 from rosam.core.tum import write_tum
 from rosam.estimators import make_estimator
 from rosam.live.clock import now
+from rosam.results import robot_file_id
 
 # Batches an estimator may be behind before the inbox stops growing: past it, a new batch's
 # events join the newest waiting one (every event is still estimated, in order; the poses of
@@ -56,7 +63,8 @@ class LatencyRing:
         return self._a[: len(self)]
 
 
-def pose_record(name: str, est) -> dict | None:
+def pose_record(name: str, est, robot: str | None = None) -> dict | None:
+    """One pose line: ``robot`` is the tag (robot) id the pose is of, None in a stream that names none."""
     if est is None:
         return None
     p = np.asarray(est.pose, dtype=float)
@@ -66,7 +74,7 @@ def pose_record(name: str, est) -> dict | None:
     if est.cov is not None:
         c = np.asarray(est.cov, dtype=float)
         cov = c.tolist() if np.all(np.isfinite(c)) else None
-    return {"estimator": name, "t": float(est.t), "x": float(p[0]), "y": float(p[1]),
+    return {"estimator": name, "robot": robot, "t": float(est.t), "x": float(p[0]), "y": float(p[1]),
             "theta": float(p[2]), "cov": cov}
 
 
@@ -78,6 +86,7 @@ class EstimatorBank:
         self.names, self.config, self.problems = names, config, problems
         self.bag = bag  # rosam.bagout.writer.BagOut for --bag-out, or None
         self._t_last = 0.0
+        self.saw_odometry = False  # the summary says whose the odometry was
         self.start_pose = start_pose
         self.out, self.viewer = out, viewer
         self.estimators: dict | None = None
@@ -91,9 +100,13 @@ class EstimatorBank:
         # stdout, the pose list, the viewer and the bag are shared by every estimator's thread
         self._lock = threading.Lock()
 
-    def start(self, anchors: list[KnownAnchor]) -> None:
-        ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False)
-        self.estimators = {n: make_estimator(n, self.config, ctx) for n in self.names}
+    def start(self, anchors: list[KnownAnchor], lead: str | None = None, robots: list[str] | None = None) -> None:
+        """``lead``: the tag the start pose is of (later tags start where their ranges put them);
+        ``robots``: the tags named up front, for the estimators' joint form."""
+        poses = ((lead, self.start_pose),) if lead is not None and self.start_pose is not None else ()
+        ctx = EstimatorContext(start_pose=self.start_pose, known_anchors=tuple(anchors), finite=False,
+                               start_poses=poses)
+        self.estimators = {n: make_estimator(n, self.config, ctx, robots or None) for n in self.names}
         if self.viewer is not None:
             self.viewer.anchors(anchors)
 
@@ -110,6 +123,7 @@ class EstimatorBank:
                 self.viewer.ranges(batch.t, events)
             for ev in events:
                 self._t_last = max(self._t_last, float(ev.t))
+                self.saw_odometry = self.saw_odometry or isinstance(ev, OdometryEvent)
                 self._to_bag("input", ev)
         return events
 
@@ -121,10 +135,19 @@ class EstimatorBank:
             est.process(ev)
         if not show:
             return
-        estimate = est.estimate()
-        rec = pose_record(name, estimate)
+        lead = _lead(est)
+        for robot in _named(events) or [lead]:
+            self._show(k, name, est, robot, robot == lead, t_arrival)
+
+    def _show(self, k: int, name: str, est, robot, lead: bool, t_arrival: float) -> None:
+        """``robot``'s pose after a batch: its JSON line, the viewer, the bag (the lead's only)."""
+        of = getattr(est, "estimate_of", None)
+        # before its first event an estimator of several robots has none: its own estimate() speaks
+        estimate = of(robot) if of is not None and est.robots() else est.estimate()
+        rec = pose_record(name, estimate, robot)
         if rec is None:
             return
+        stats_of = getattr(est, "stats_of", None)
         with self._lock:
             if self.out is not None:
                 self.out.write(json.dumps(rec) + "\n")
@@ -134,8 +157,9 @@ class EstimatorBank:
             if self.keep_poses:
                 self.poses.append(rec)
             if self.viewer is not None:
-                self.viewer.pose(name, estimate, est.stats)
-            self._to_bag("pose", name, k == 0, rec["t"], (rec["x"], rec["y"], rec["theta"]), rec["cov"])
+                self.viewer.pose(name, estimate, est.stats if stats_of is None else stats_of(robot), robot)
+            if lead:  # the bag's pose topic is one robot's, as a batch run's bag is its first robot's
+                self._to_bag("pose", name, k == 0, rec["t"], (rec["x"], rec["y"], rec["theta"]), rec["cov"])
 
     def _to_bag(self, what: str, *args) -> None:
         """A write to the --bag-out bag; one that fails (a full disk) drops the bag, never the run."""
@@ -166,12 +190,19 @@ class EstimatorBank:
                 log(f"{name}: could not finish: {e}")
                 continue
             ends[name] = ({"": traj}, final.anchors if final is not None else None)
-            if tum_base is not None:
-                path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{name}.tum", traj, log)
+            if tum_base is None:
+                continue
+            # RUN.NAME.tum is the first tag's (the only one's); with several tags each has its own
+            # too, named as a batch run names them (trajectory_NAME_robot_ID.tum)
+            robots = est.robots() if hasattr(est, "robots") else []
+            trajs = [(name, traj)] + ([(f"{name}_robot_{robot_file_id(r)}", est.final_trajectory_of(r))
+                                      for r in robots] if len(robots) > 1 else [])
+            for key, tr in trajs:
+                path = write_tum_somewhere(tum_base.parent / f"{tum_base.name}.{key}.tum", tr, log)
                 if path is None:
-                    self.failures.append(name)
+                    self.failures.append(key)
                 else:
-                    written[name] = path
+                    written[key] = path
         if self.bag is not None:
             try:
                 written["bag"] = self.bag.close_with(self._t_last, ends)
@@ -253,8 +284,8 @@ class LaneBank(EstimatorBank):
         self.threads: dict[str, threading.Thread] = {}
         self.errors: dict[str, str] = {}
 
-    def start(self, anchors: list[KnownAnchor]) -> None:
-        super().start(anchors)
+    def start(self, anchors: list[KnownAnchor], lead: str | None = None, robots: list[str] | None = None) -> None:
+        super().start(anchors, lead, robots)
         for k, name in enumerate(self.estimators or {}):
             self.inboxes[name] = Inbox(self.inbox_batches)
             th = threading.Thread(target=self._lane, args=(k, name), name=f"rosam-live-{name}", daemon=True)
@@ -301,6 +332,24 @@ class LaneBank(EstimatorBank):
         for name, why in self.errors.items():
             log(f"{name}: failed and stopped: {why}")
             self.failures.append(f"{name} ({why})")
+
+
+def _lead(est):
+    """The estimator's first robot (the only one's; None in a stream that names none)."""
+    robots = est.robots() if hasattr(est, "robots") else []
+    return robots[0] if robots else None
+
+
+def _named(events) -> list:
+    """The tags a batch's events name, in order (a tag-to-tag range names both)."""
+    out: dict = {}
+    for ev in events:
+        if ev.robot is not None:
+            out.setdefault(ev.robot)
+        other = getattr(ev, "other", None)
+        if other is not None:
+            out.setdefault(other)
+    return list(out)
 
 
 def write_tum_somewhere(path: Path, traj, log) -> Path | None:

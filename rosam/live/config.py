@@ -19,8 +19,16 @@ class LiveConfig:
     # Ranges held while the tag height is still unknown; beyond this many they are passed on as
     # measured (3-D), counted, so a setup with no anchor heights is not silent.
     height_hold_ranges: int = knob(200, lo=0, hi=100000, why="bounds the wait for a tag height estimate")
-    # Which tag's ranges feed the estimators when a stream carries several (None: the first seen).
-    tag: str | None = knob(None, why="which tag's ranges feed the estimators when a stream carries several (None: the first seen)")
+    # Which tags feed the estimators when a stream carries several (rosam.live.tags): `tag` one,
+    # `tags` a list named up front (the estimators' joint form then runs), neither: every tag.
+    tag: str | None = knob(None, why="follow this one tag when a stream carries several (None: every tag, "
+                                      "each estimated from its first range)")
+    tags: list[str] | None = knob(None, why="the tags to follow, named up front: the others are left out, "
+                                            "and an estimator with a joint form estimates them together")
+    odom_tag: str | None = knob(None, why="whose the odometry port's lines are when the ranges name tags "
+                                          "(None: the followed tag, else the first of tags, else the first seen)")
+    tag_silent_s: float = knob(5.0, lo=0.0, hi=86400.0, why="a tag without a range this long while the stream "
+                                                            "goes on is said and counted (0: never)")
     # `--format auto`: bytes looked at before saying that no known format was found.
     sniff_bytes: int = knob(4096, lo=64, hi=1 << 20, why="how long auto-detection waits before reporting")
     # A stream that gave no range in this many bytes is reported while it runs (no silent zeros).

@@ -7,53 +7,20 @@ the anchors file plus whatever positions the device announced up to then (DWM100
 them in the same line as the ranges); later announcements are counted, not used.
 
 Two things no estimator should have to know are settled here. Tags: a stream can carry several
-tags' ranges; one tag is kept (``live.tag``, else the first seen) and the others' ranges are
-counted, or, for a reader that asks (``every_tag``: a capture), every tag is kept. Silence: a UWB stream that gives no range for ``live.silent_bytes`` is reported while
-it happens, with the format tried and a sample of what arrived (no silent zeros).
+tags' ranges; every tag is kept, each range naming its tag, unless ``live.tag`` / ``live.tags``
+pick some, and unnamed odometry is given to one tag (rosam.live.tags). Silence: a UWB stream
+that gives no range for ``live.silent_bytes`` is reported while it happens, with the format
+tried and a sample of what arrived (no silent zeros).
 """
 from __future__ import annotations
-
-from collections import Counter
 
 from rosam.core.events import Event, RangeEvent
 from rosam.core.source import KnownAnchor, Problems
 from rosam.live.config import LiveConfig
 from rosam.live.formats import make_odometry_parser, make_parser
+from rosam.live.tags import TagFilter
 
 UWB, ODOM = "uwb", "odom"
-
-
-class TagFilter:
-    """One tag's ranges (``wanted``, else the first seen), or with ``every`` and no tag wanted,
-    every tag's; ``seen`` the tags met, in order."""
-
-    def __init__(self, wanted: str | None, problems: Problems, notice, every: bool = False):
-        self.chosen = wanted
-        self.every = every and wanted is None
-        self.problems, self.notice = problems, notice
-        self.others: Counter[str] = Counter()
-        self.seen: dict[str, None] = {}
-
-    def keep(self, events: list[Event]) -> list[Event]:
-        out = []
-        for e in events:
-            if isinstance(e, RangeEvent) and e.robot is not None:
-                self.seen.setdefault(e.robot)
-                if self.every:
-                    out.append(e)
-                    continue
-                if self.chosen is None:
-                    self.chosen = e.robot
-                    self.notice(f"following tag {e.robot}, the first seen (--tag ID, or ?tag=ID on a capture, picks another)")
-                if e.robot != self.chosen:
-                    if not self.others[e.robot]:
-                        self.notice(f"ranges of tag {e.robot} are left out: following tag {self.chosen}")
-                    self.others[e.robot] += 1
-                    self.problems.add("ranges from another tag",
-                                      f"left out a range of tag {e.robot} (following tag {self.chosen})")
-                    continue
-            out.append(e)
-        return out
 
 
 class SilenceWatch:
@@ -82,18 +49,19 @@ class SilenceWatch:
 
 
 class StreamDecoder:
-    """``every_tag``: keep every tag's ranges when ``config.tag`` names none (a capture read as a
-    multi-tag source), rather than the first tag's."""
+    """``announce_tags``: say on ``notice`` when a tag appears, goes silent or is back (a live
+    run; a capture lists its tags once it is read)."""
 
     def __init__(self, device_format: str, config: LiveConfig, file_anchors: list[KnownAnchor] = (),
-                 problems: Problems | None = None, notice=None, every_tag: bool = False):
+                 problems: Problems | None = None, notice=None, announce_tags: bool = False):
         self.problems = problems if problems is not None else Problems()
         self.notice = notice or (lambda msg: None)
         uwb = make_parser(device_format, config, self.problems, self.notice)
         self.parsers = {UWB: uwb, ODOM: make_odometry_parser(config, self.problems)}
         self.file_anchors = list(file_anchors)
         self.anchors_at_start: list[KnownAnchor] | None = None
-        self.tags = TagFilter(config.tag, self.problems, self.notice, every_tag)
+        self.tags = TagFilter(config, self.problems, self.notice, announce_tags)
+        self.parsed = 0  # events the parser gave for the last chunk, before any was left out or held
         self.silence = SilenceWatch(config.silent_bytes, self.format_name, self.notice)
         self._late: set[str] = set()
 
@@ -107,9 +75,12 @@ class StreamDecoder:
             self.problems.add("unknown port", f"data from unknown port {port!r} ignored")
             return []
         events = parser.feed(data, t)
+        self.parsed = len(events)
         if port == UWB:
-            events = self.tags.keep(events)
+            events = self.tags.keep(events, t)
             self.silence.saw(data, events)
+        else:
+            events = self.tags.own(events)
         return self._noted(parser, events)
 
     def finish(self) -> list[Event]:
@@ -117,7 +88,7 @@ class StreamDecoder:
         parser = self.parsers[UWB]
         events = self.tags.keep(parser.finish())
         self.silence.ranges += sum(isinstance(e, RangeEvent) for e in events)  # held ones count too
-        return self._noted(parser, events)
+        return self._noted(parser, events + self.tags.finish())
 
     def _noted(self, parser, events: list[Event]) -> list[Event]:
         if self.anchors_at_start is None and any(isinstance(e, RangeEvent) for e in events):

@@ -101,13 +101,15 @@ class Ingest:
                 self.recorder.chunk(t, port, data)  # before parsing: a crash loses nothing
             self.chunks += 1
             events = self.decoder.decode(t, port, data)
-            self.garbage_run[port] = 0 if events else run + len(data)
-            if paused and events:
+            # garbage is what parses to nothing: another tag's ranges or held odometry are not
+            decoded = bool(events) or self.decoder.parsed > 0
+            self.garbage_run[port] = 0 if decoded else run + len(data)
+            if paused and decoded:
                 self.recorder.chunk(t, port, data)
                 self.log(f"{port}: events again; recording resumed")
             elif paused:
                 self.unrecorded_bytes += len(data)
-            elif self.recorder is not None and not events and self.garbage_run[port] > self.max_garbage_bytes:
+            elif self.recorder is not None and not decoded and self.garbage_run[port] > self.max_garbage_bytes:
                 self.recorder.marker(t, port, "garbage_not_recorded")
                 self.log(f"{port}: {self.garbage_run[port]} bytes without one event (wrong --format?); "
                          "no longer recorded until events come")
@@ -172,7 +174,7 @@ def run_live(opts: LiveOptions, config, stop: threading.Event | None = None, out
         ports = Ports(opts.port, opts.odom_port, opts.baud or live.baud, live, opts.init, stop, log)
     stop = ports.stop
     problems = Problems()
-    decoder = StreamDecoder(opts.device_format, live, opts.anchors, problems, notice=log)
+    decoder = StreamDecoder(opts.device_format, live, opts.anchors, problems, notice=log, announce_tags=True)
     recorder = None
     try:
         if opts.record:
@@ -225,11 +227,18 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
             if decoder.anchors_at_start is None:
                 held.append(batch)
                 continue
-            bank.start(decoder.anchors_at_start)
+            _start(bank, decoder)
             for b in held:
                 bank.feed(b)
             held.clear()  # fed: not kept for the rest of the run
         bank.feed(batch)
+
+
+def _start(bank: EstimatorBank, decoder: StreamDecoder) -> None:
+    """The estimators, at the first range: its tag is known by then (the lead, whose the start
+    pose and the odometry are); tags named up front (``live.tags``) go to the joint form."""
+    tags = decoder.tags
+    bank.start(decoder.anchors_at_start, tags.lead, tags.wanted if len(tags.wanted or []) > 1 else None)
 
 
 def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, where: str, budget_s: float = 0.8) -> None:
@@ -246,7 +255,7 @@ def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, where: str, budg
             left += 1
             continue
         if bank.estimators is None:
-            bank.start(decoder.anchors_at_start)
+            _start(bank, decoder)
         bank.feed(batch)
     if left:
         log(f"stopped with {left} received batch(es) not estimated ({where})")
@@ -276,9 +285,7 @@ def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, writt
     if decoder.silence.ranges == 0:
         log(f"no range at all was read as {decoder.format_name()}"
             + (f"; the stream began {decoder.silence.sample!r}" if decoder.silence.sample else "; nothing arrived"))
-    if decoder.tags.others:
-        log(f"followed tag {decoder.tags.chosen}; left out the ranges of "
-            + ", ".join(f"tag {k} ({n})" for k, n in sorted(decoder.tags.others.items())))
+    _tag_summary(log, decoder.tags, bank)
     if ingest.unrecorded_bytes:
         log(f"{ingest.unrecorded_bytes} bytes of garbage not recorded (live.max_garbage_record_bytes)")
     if problems:
@@ -289,3 +296,19 @@ def _summary(log, ingest: Ingest, problems: Problems, bank: EstimatorBank, writt
                 f"p99 {percentile_ms(lat, 99):.2f} ms")
     for name, path in written.items():
         log(f"bag written to {path}" if name == "bag" else f"{name}: trajectory written to {path}")
+
+
+def _tag_summary(log, tags, bank: EstimatorBank) -> None:
+    if len(tags.seen) > 1 or tags.wanted:
+        log(f"tags: {', '.join(tags.seen) or 'none'}"
+            + (f"; followed {', '.join(tags.wanted)}" if tags.wanted else "; each estimated from its first range")
+            + (f"; the odometry was tag {tags.lead}'s" if tags.lead is not None and bank.saw_odometry else ""))
+    if tags.others:
+        log("left out the ranges of " + ", ".join(f"tag {k} ({n})" for k, n in sorted(tags.others.items())))
+    if tags.silences:
+        log("went silent (no range for live.tag_silent_s): "
+            + ", ".join(f"tag {k} ({n} time(s))" for k, n in sorted(tags.silences.items())))
+    for name, est in (bank.estimators or {}).items():
+        dropped = getattr(est, "robot_ranges_dropped", 0)
+        if dropped:
+            log(f"{name}: {dropped} tag-to-tag distance(s) not used (one copy per tag has no use for them)")
