@@ -23,6 +23,8 @@ def add_parser(sub) -> None:
     p.add_argument("--format", required=True, choices=writable, help="device output format")
     p.add_argument("--scenario", default="default", help="sim scenario, NAME[?key=value&...] (default default)")
     p.add_argument("--source", help="any source spec instead of a sim scenario (e.g. plaza2)")
+    p.add_argument("--tags", type=int, metavar="N", help="N tags in the scenario's field (its n_tags option: "
+                   "sim:tags has 4), numbered 0..N-1 in the lines; trek1000, nlink or makerfabs")
     p.add_argument("--speed", type=float, default=1.0, help="time scale: 2 plays twice as fast (default 1)")
     p.add_argument("--gt", metavar="FILE", help="write ground truth (TUM, live clock) here, anchors to FILE.anchors")
     p.add_argument("--odom", action="store_true", help="also write ODOM lines on a second pty")
@@ -47,7 +49,14 @@ def main(args) -> int:
     if args.speed <= 0:
         raise RosamError("--speed must be positive")
     config = load_config(args.config)
-    source = open_source(args.source or f"sim:{args.scenario}", config)
+    spec = args.source or f"sim:{args.scenario}"
+    if args.tags is not None:
+        if args.source:
+            raise RosamError("--tags sets a sim scenario's n_tags; a --source names its own robots")
+        if args.tags < 1:
+            raise RosamError(f"--tags must be 1 or more, got {args.tags}")
+        spec += ("&" if "?" in spec else "?") + f"n_tags={args.tags}"
+    source = open_source(spec, config)
     link = Path(args.link) if args.link else Path(tempfile.mkdtemp(prefix="rosam-sim-")) / "uwb"
     opts = DeviceOptions(args.format, args.speed, args.garbage, args.outliers, args.unplug_at,
                          args.unplug_for, seed=args.seed, wait_reader_s=args.wait_reader, gt_path=args.gt)
@@ -56,6 +65,8 @@ def main(args) -> int:
     print(f"uwb: {link}", flush=True)
     if dev.odom:
         print(f"odom: {dev.odom.link}", flush=True)
+        if dev.tag_ids:
+            log("the odometry is tag 0's (rosam live --odom-tag 0)")
     if source.meta.start_pose is not None:
         print("start: " + ",".join(repr(float(v)) for v in source.meta.start_pose), flush=True)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))

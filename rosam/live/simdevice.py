@@ -7,6 +7,13 @@ waits, then opens a new pty and points the symlink at it: the reader's reopen-th
 logic is exercised exactly as with a real device re-enumerating. Lines due while unplugged
 are lost, as they would be. Ground truth is written with stamps on the live clock
 (CLOCK_MONOTONIC), so it compares directly with `rosam live` poses on the same host.
+
+Several tags (a source whose events name their robot: ``sim:tags``, ``--tags N``): each robot
+is a tag numbered 0, 1, ... in the order the source lists them, written in the formats whose
+lines name their tag (TREK1000 ``aT:0``, LinkTrack Tag_Frame0 ids, Makerfabs ``AT+RANGE=tid:``);
+a LinkTrack stream also carries the source's tag-to-tag ranges, as Node_Frame2 frames of the
+measuring tag listing the other. Each tag's truth goes to ``GT`` with ``.tag_ID`` before its
+suffix (the first tag's also to ``GT`` itself).
 """
 from __future__ import annotations
 
@@ -18,7 +25,8 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
-from rosam.core.events import OdometryEvent, RangeEvent
+from rosam.core.errors import RosamError
+from rosam.core.events import OdometryEvent, RangeEvent, RobotRangeEvent
 from rosam.core.trajectory import Trajectory
 from rosam.core.tum import write_tum
 from rosam.live.clock import now
@@ -27,6 +35,8 @@ from rosam.live.formats import odometry as odom_fmt
 
 ROUND_FORMATS = {"dwm1001", "dwm1001-tlv", "dwm3001", "trek1000", "nlink"}  # one line carries a round of all anchors
 MAX_ANCHORS = {"trek1000": 4, "nlink": 8}
+TAG_FORMATS = {"trek1000", "nlink", "makerfabs"}  # lines that name the tag that measured them
+MAKERFABS_AT_ANCHORS = 8  # the multi-tag AT module reports anchor indices 0-7
 
 
 class PtyPort:
@@ -104,7 +114,14 @@ class SimDevice:
         self.rng = random.Random(opts.seed)
         gt = source.meta.ground_truth
         self.anchor_xy = dict(gt.anchors) if gt else {a.id: (a.x, a.y) for a in source.meta.known_anchors}
+        robots = list(source.meta.robots)
+        if len(robots) > 1 and opts.device_format not in TAG_FORMATS:
+            raise RosamError(f"format {opts.device_format} names no tag in its lines, so it cannot carry "
+                             f"{len(robots)} tags; use one of {', '.join(sorted(TAG_FORMATS))}")
+        self.tag_ids = {r: str(i) for i, r in enumerate(robots)} if len(robots) > 1 else {}
         self.ids = self._device_ids(sorted(self.anchor_xy))
+        if opts.gt_path:  # the anchors are known now: a reader may take them as its --anchors file at once
+            self.write_anchors(Path(opts.gt_path))
         self.uwb = PtyPort(link)
         self.odom = PtyPort(odom_link) if odom_link else None
         self.lines = 0
@@ -118,6 +135,8 @@ class SimDevice:
             return {n: f"{0x1A00 + i:04X}" for i, n in enumerate(names)}
         if f == "dwm3001":  # FiRa short MAC addresses, the controlees from 1 (the tag is 0)
             return {n: f"{1 + i:04X}" for i, n in enumerate(names)}
+        if f == "makerfabs" and self.tag_ids:  # the AT module's reports: anchor indices
+            return {n: str(i) for i, n in enumerate(names[:MAKERFABS_AT_ANCHORS])}
         if f == "makerfabs":
             return {n: f"{0x1780 + i:X}" for i, n in enumerate(names)}
         return {n: n for n in names}
@@ -129,7 +148,7 @@ class SimDevice:
 
     def run(self) -> None:
         self.wait_for_reader()
-        pending: dict[str, float] = {}
+        pending: dict[str | None, dict[str, float]] = {}  # tag -> its round so far
         replug_at = None  # while unplugged: when to plug back (live clock)
         unplugged_once = False
         for ev in self.source:
@@ -149,36 +168,51 @@ class SimDevice:
                 self.uwb.plug()
                 self.log("plugged back in")
             if isinstance(ev, OdometryEvent):
-                if self.odom:
+                # the odometry port is one robot's: the first tag's (`rosam live --odom-tag 0`)
+                if self.odom and (ev.robot is None or self.tag_ids.get(ev.robot) == "0"):
                     self.odom.write(odom_fmt.encode_event(now(), ev))
+                continue
+            if isinstance(ev, RobotRangeEvent):
+                self._between_tags(ev)
                 continue
             if not isinstance(ev, RangeEvent) or ev.anchor not in self.ids:
                 continue
             r = ev.range + (self.rng.uniform(1.0, 5.0) if self.rng.random() < self.opts.outliers else 0.0)
             aid = self.ids[ev.anchor]
-            if self.opts.device_format in ROUND_FORMATS:
-                if aid in pending:
-                    self._emit(ev.t, pending)
-                    pending = {}
-                pending[aid] = r
+            if self.opts.device_format in ROUND_FORMATS or self.tag_ids:
+                mine = pending.setdefault(ev.robot, {})
+                if aid in mine:
+                    self._emit(ev.t, mine, ev.robot)
+                    mine = pending[ev.robot] = {}
+                mine[aid] = r
             else:
                 self._emit(ev.t, {aid: r})
-        if pending:
-            self._emit(None, pending)
+        for robot, mine in pending.items():
+            if mine:
+                self._emit(None, mine, robot)
+
+    def _between_tags(self, ev) -> None:
+        """A tag-to-tag range, in the one format that carries them (LinkTrack Node_Frame2)."""
+        if self.opts.device_format != "nlink" or ev.robot not in self.tag_ids or ev.other not in self.tag_ids:
+            return
+        from rosam.live.formats.nlink import ROLE_TAG, encode_node_frame2
+        self.uwb.write(encode_node_frame2(now() - (self.t0 or 0.0), self.tag_ids[ev.robot],
+                                          [(ROLE_TAG, self.tag_ids[ev.other], ev.range)]))
+        self.lines += 1
 
     def _sleep_until(self, due: float) -> None:
         dt = due - now()
         if dt > 0:
             time.sleep(dt)
 
-    def _emit(self, t_src, ranges: dict[str, float]) -> None:
+    def _emit(self, t_src, ranges: dict[str, float], robot: str | None = None) -> None:
         tag = None
         if self.opts.device_format in ("dwm1001", "dwm1001-tlv", "nlink") and t_src is not None:
-            x, y = self.source.meta.ground_truth.trajectory.positions_at([t_src])[0] \
-                if self.source.meta.ground_truth else (0.0, 0.0)
+            x, y = self._truth_of(robot).positions_at([t_src])[0] if self.source.meta.ground_truth else (0.0, 0.0)
             tag = (float(x), float(y), self.opts.tag_z)
         anchors3 = {self.ids[n]: (*xy, self.opts.anchor_z) for n, xy in self.anchor_xy.items() if n in self.ids}
-        line = self.fmt.encode(now() - (self.t0 or 0.0), ranges, anchors=anchors3, tag=tag, seq=self.lines)
+        extra = {"tag_id": self.tag_ids[robot]} if robot in self.tag_ids else {}
+        line = self.fmt.encode(now() - (self.t0 or 0.0), ranges, anchors=anchors3, tag=tag, seq=self.lines, **extra)
         self.uwb.write(line)
         self.lines += 1
         if self.rng.random() < self.opts.garbage:
@@ -189,19 +223,30 @@ class SimDevice:
             return line[: self.rng.randrange(1, max(2, len(line) - 1))] + b"\n"  # truncated line
         return bytes(self.rng.randrange(1, 256) for _ in range(self.rng.randrange(1, 40))) + b"\n"
 
-    def ground_truth_on_live_clock(self) -> Trajectory | None:
+    def _truth_of(self, robot: str | None) -> Trajectory:
+        gt = self.source.meta.ground_truth
+        return gt.robots.get(robot, gt.trajectory) if robot is not None else gt.trajectory
+
+    def ground_truth_on_live_clock(self, robot: str | None = None) -> Trajectory | None:
         gt = self.source.meta.ground_truth
         if gt is None or self.t0 is None or self.t_src0 is None:
             return None
-        t = self.t0 + (gt.trajectory.t - self.t_src0) / self.opts.speed
-        return Trajectory(t, gt.trajectory.poses)
+        truth = self._truth_of(robot)
+        t = self.t0 + (truth.t - self.t_src0) / self.opts.speed
+        return Trajectory(t, truth.poses)
 
     def write_ground_truth(self, path: Path) -> None:
         traj = self.ground_truth_on_live_clock()
         if traj is None:
             return
         write_tum(path, traj)
-        with open(path.with_name(path.name + ".anchors"), "w") as f:
+        for robot, tag in self.tag_ids.items():  # each tag's own truth, named by its device id
+            write_tum(path.with_name(f"{path.stem}.tag_{tag}{path.suffix}"), self.ground_truth_on_live_clock(robot))
+        self.write_anchors(path)
+
+    def write_anchors(self, gt_path: Path) -> None:
+        """The anchors by their device ids, ``id,x,y`` (what `rosam live --anchors` reads), beside the truth."""
+        with open(gt_path.with_name(gt_path.name + ".anchors"), "w") as f:
             for n, dev in self.ids.items():
                 x, y = self.anchor_xy[n]
                 f.write(f"{dev},{x!r},{y!r}\n")
