@@ -140,3 +140,24 @@ def test_a_host_beyond_loopback_is_warned_about(monkeypatch):
         assert ("anyone who can reach" in err.getvalue()) == warned
         assert rec.sink.kw["bind_ip"] == host and cmds[-1][cmds[-1].index("--bind") + 1] == host
         assert web.url.startswith("http://[::1]:9090/" if host == "::1" else f"http://{host}:9090/")
+
+
+def test_every_tag_is_an_entity_of_its_own_in_its_estimators_colour(logged):
+    """Several tags (issue 23): one trail and labelled pose per estimator per tag, innovations
+    against that tag's own estimate, the anchors drawn once per estimator (its first tag's)."""
+    make, calls = logged
+    v = make()
+    for i in range(3):
+        for tag, x in (("A", 0.0), ("B", 5.0)):
+            v.pose("ekf", _estimate(float(i), x + i, 0.0, {"0": (3.0, 4.0)}), EstimatorStats(5 + i, 0), tag)
+    v.ranges(3.5, [RangeEvent(3.5, "0", 6.0, robot="B")])  # B last at (7, 0), A at (2, 0)
+    v.close()
+    poses = {p: a for p, a, s in calls if p.endswith("/pose")}
+    assert sorted(poses) == ["map/ekf/tag_A/pose", "map/ekf/tag_B/pose"]
+    assert poses["map/ekf/tag_B/pose"].labels.as_arrow_array().to_pylist() == ["ekf B"]
+    colors = {p: a.colors.as_arrow_array().to_pylist() for p, a in poses.items()}
+    assert colors["map/ekf/tag_A/pose"] == colors["map/ekf/tag_B/pose"]  # the estimator's colour
+    assert {p for p, a, s in calls if p.endswith("/trail")} == {"map/ekf/tag_A/trail", "map/ekf/tag_B/trail"}
+    assert {p for p, a, s in calls if p.startswith("map/ekf") and p.endswith("/anchors")} == {"map/ekf/anchors"}
+    assert _scalars(calls, "innovation/ekf/tag_B/0") == pytest.approx([6.0 - np.hypot(7.0 - 3.0, 4.0)])
+    assert not _scalars(calls, "innovation/ekf/tag_A/0")
