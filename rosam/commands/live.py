@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import signal
 import threading
+from typing import Any
 
 
 def add_parser(sub) -> None:
@@ -129,7 +130,7 @@ def main(args) -> int:
         from rosam.live.loop import LiveOptions, run_live
 
         config = load_config(args.config)
-        changes = {k: v for k, v in (("tag", args.tag), ("tags", tags), ("odom_tag", args.odom_tag),
+        changes: dict[str, Any] = {k: v for k, v in (("tag", args.tag), ("tags", tags), ("odom_tag", args.odom_tag),
                                      ("tag_height", args.tag_height)) if v is not None}
         if args.tag is not None:  # --tag on the command line wins over a config file's tags list
             changes["tags"] = None

@@ -90,13 +90,13 @@ class TagFilter:
         return self.own(held) if held else []
 
     def _kept(self, e) -> bool:
-        ids = [e.robot] + ([e.other] if isinstance(e, RobotRangeEvent) else [])
+        ids: list[str] = [e.robot] + ([e.other] if isinstance(e, RobotRangeEvent) else [])
         out = [i for i in ids if self.wanted is not None and i not in self.wanted]
         for i in ids:
             if i not in self.seen and i not in out:
                 self._new(i, e.t)
         if isinstance(e, RangeEvent) and not out:
-            self._last[e.robot] = e.t
+            self._last[ids[0]] = e.t
         for i in out:
             if not self.others[i]:
                 self.notice(f"ranges of tag {i} are left out: following tag {', '.join(self.wanted or [])}")

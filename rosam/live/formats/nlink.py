@@ -263,7 +263,7 @@ class NlinkParser(Parser):
         role = frame[4]
         self._check_role(role, "sender")
         me = int.from_bytes(frame[5:5 + id_size], "little")
-        out = []
+        out: list[RangeEvent | RobotRangeEvent] = []
         for i in range(frame[count_at]):
             o = first + i * size
             self._check_role(frame[o], "node")
