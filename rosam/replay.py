@@ -135,7 +135,7 @@ class RecordingSource(DeviceFileSource):
         self.lead = dec.tags.lead
         if self.lead is not None and self.meta.start_pose is not None:
             self.meta.start_poses = {self.lead: self.meta.start_pose}
-        self.meta.robots = list(dec.tags.wanted or []) if len(live.tags or []) > 1 else []
+        self.meta.robots = list(dec.tags.up_front or [])
 
     def chunks(self, problems: Problems):
         sessions = 0

@@ -237,8 +237,7 @@ def _consume(q, bank: EstimatorBank, decoder: StreamDecoder, stop, t_end) -> Non
 def _start(bank: EstimatorBank, decoder: StreamDecoder) -> None:
     """The estimators, at the first range: its tag is known by then (the lead, whose the start
     pose and the odometry are); tags named up front (``live.tags``) go to the joint form."""
-    tags = decoder.tags
-    bank.start(decoder.anchors_at_start, tags.lead, tags.wanted if len(tags.wanted or []) > 1 else None)
+    bank.start(decoder.anchors_at_start, decoder.tags.lead, decoder.tags.up_front)
 
 
 def _drain(q, bank: EstimatorBank, decoder: StreamDecoder, log, where: str, budget_s: float = 0.8) -> None:

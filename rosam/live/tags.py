@@ -54,6 +54,11 @@ class TagFilter:
             return self.wanted[0]
         return next(iter(self.seen), None)
 
+    @property
+    def up_front(self) -> list[str] | None:
+        """The tags named before the stream, for the estimators' joint form (two or more)."""
+        return self.wanted if self.wanted is not None and len(self.wanted) > 1 else None
+
     def keep(self, events: list[Event], t: float | None = None) -> list[Event]:
         """The UWB events to estimate (held odometry first, once the first range decides whose)."""
         out: list[Event] = []
