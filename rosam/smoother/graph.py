@@ -110,7 +110,8 @@ def robot_range_native(rec: RobotRangeRecord, n: int, kf_pose: np.ndarray, value
     RangeFactorWithTransformPose2 from robot a's sensor to it. The same cost as
     ``robot_range`` up to the tie (see _TIE); ``values`` gets Y(n)'s start."""
     ob = gtsam.Pose2(float(rec.offset_b[0]), float(rec.offset_b[1]), 0.0)
-    values.insert(Y(n), gtsam.Pose2(*map(float, kf_pose[rec.kb])).compose(ob))
+    if not values.exists(Y(n)):
+        values.insert(Y(n), gtsam.Pose2(*map(float, kf_pose[rec.kb])).compose(ob))
     tie = gtsam.noiseModel.Diagonal.Sigmas(np.array([_TIE * rec.sigma, _TIE * rec.sigma, _TIE]))
     return [gtsam.BetweenFactorPose2(X(rec.kb), Y(n), ob, tie),
             gtsam.RangeFactorWithTransformPose2(X(rec.ka), Y(n), float(rec.z), rec.noise,
@@ -167,6 +168,12 @@ def between(rec: BetweenRecord, lo: int = 0):
     return F.between_factor(X(rec.i), X(rec.j), rec.rel, rec.cov)
 
 
+# LM stops when an iteration lowers the cost by less than this fraction of it, or this much
+# (cost units: chi-square / 2, the data's own).
+LM_RELATIVE_TOL = 1e-6
+LM_ABSOLUTE_TOL = 1e-6
+
+
 class WorkBudget:
     """Factor linearisations (iterations x factors) a batch may spend: a bound on one call's
     cost that stops at the same point on any machine, where a wall-time deadline stops a slow
@@ -192,8 +199,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     has no such limit; from a bad start on a long log one iteration can take seconds.)"""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-6)
-    params.setAbsoluteErrorTol(1e-6)
+    params.setRelativeErrorTol(LM_RELATIVE_TOL)
+    params.setAbsoluteErrorTol(LM_ABSOLUTE_TOL)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     if deadline is None and budget is None:
         return opt.optimize()
@@ -303,15 +310,46 @@ class RangeFactors:
         return range_factor(rec, a.index[rec.anchor], a.key(rec.anchor), self.noise)
 
 
-def motion_graph(track, log: Log, anchors, native: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
+def poses_at(keys, values: gtsam.Values) -> gtsam.Values:
+    """The few poses a factor reads: a Python factor is handed a copy of the values it is
+    evaluated on, so it is evaluated on these alone."""
+    at = gtsam.Values()
+    for k in keys:
+        at.insert(k, values.atPose2(k))
+    return at
+
+
+def linearised(factor, keys, values: gtsam.Values) -> gtsam.LinearContainerFactor:
+    """A Python factor as gtsam's native linear factor at ``values`` (its exact value and
+    Jacobians there, linear in the tangent away from it): for batches over the whole log,
+    which re-make it at each new estimate (see motion_graph)."""
+    at = poses_at(keys, values)
+    return gtsam.LinearContainerFactor(factor.linearize(at), at)
+
+
+def motion_graph(track, log: Log, anchors, native: gtsam.Values | None = None,
+                 linear: list | None = None) -> gtsam.NonlinearFactorGraph:
     """The gauge prior, every odometry factor, the known anchors' priors and the ranges
     between robots: the part of the whole-log graph without a range to an anchor in it.
-    ``native``: the ranges between robots as native factors (robot_range_native), their
-    stand-ins' starts put in these values."""
+
+    ``native``: no Python factor, for batches over the whole log (a Python CustomFactor is
+    handed a copy of every value of the graph at each call, so over a whole log its cost grows
+    with the log squared): the ranges between robots as native factors (robot_range_native),
+    their stand-ins' starts put in these values when missing; the constant-velocity factors
+    linearised at these values (``linearised``), exact there, so a batch that re-makes them
+    at each new estimate until they agree with the exact cost (refine.py) ends at the exact
+    optimum. ``linear`` gets (exact factor, keys, linearised factor) of each of those."""
     g = gtsam.NonlinearFactorGraph()
     g.add(F.pose_prior(X(0), track.start, track.start_cov))
     for rec in log.betweens:
-        g.add(between(rec))
+        f = between(rec)
+        if native is not None and rec.cv is not None and rec.i != rec.j:
+            keys = (X(rec.cv[0]), X(rec.i), X(rec.j))
+            lin = linearised(f, keys, native)
+            if linear is not None:
+                linear.append((f, keys, lin))
+            f = lin
+        g.add(f)
     for a, (xy, cov) in anchors.prior.items():
         g.add(F.anchor_prior(L(anchors.index[a]), xy, cov))
     for n, rec in enumerate(log.robot_ranges):  # between poses, as odometry is: no anchor, no calibration

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from .graph import L, X, WorkBudget, adopt, full_graph, levenberg_marquardt, motion_graph
+from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, full_graph, levenberg_marquardt,
+                    motion_graph, poses_at)
 
 
 @dataclass
@@ -89,13 +90,32 @@ def bias_key(m: int) -> int:
     return (ord("b") << 56) | m
 
 
-def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, R: RangeArrays,
+class NativeMotion:
+    """The motion part of the batch without a Python factor (graph.motion_graph's
+    ``native``), re-made at each new estimate; ``gap`` says how far its linearised
+    constant-velocity factors are from their exact cost there (cost units: chi-square / 2)."""
+
+    def __init__(self, track, log, anchors):
+        self.track, self.log, self.anchors = track, log, anchors
+        self._linear: list = []
+
+    def __call__(self, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+        self._linear = []
+        return motion_graph(self.track, self.log, self.anchors, native=values, linear=self._linear)
+
+    def gap(self, values: gtsam.Values) -> float:
+        return float(sum(f.error(poses_at(keys, values)) - lin.error(values) for f, keys, lin in self._linear))
+
+
+def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
                        calib: np.ndarray, read_state, noise, kernel: str, k: float,
                        prior_mean: np.ndarray, prior_cov: np.ndarray, calibrate: bool = True,
                        max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5,
                        deadline: float | None = None, budget: WorkBudget | None = None):
     """Solve the batch by alternation. ``base_graph``: every factor but the ranges (no
-    calibration variables); ``values``: poses and anchors; ``read_state(values)`` -> (poses
+    calibration variables), or a NativeMotion, which makes it at each solve's start values
+    (the alternation then also goes on until its linearised factors agree with their exact
+    cost to LM's own relative tolerance); ``values``: poses and anchors; ``read_state(values)`` -> (poses
     (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
 
     The offset is strongly coupled to the anchors (a longer range or a farther anchor), so it
@@ -114,8 +134,9 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
     fallback = None  # (values, calib) to return to when an extrapolation did not pay
     last_cost = math.inf
     hold_off = 0
+    relinearised = isinstance(base_graph, NativeMotion)
     for n_outer in range(1, max_outer + 1):
-        graph = gtsam.NonlinearFactorGraph(base_graph)
+        graph = base_graph(values) if relinearised else gtsam.NonlinearFactorGraph(base_graph)
         s = calib[R.calib, 0]
         zc = R.z / s
         sc = R.sigma / np.abs(s)
@@ -135,11 +156,15 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         values = levenberg_marquardt(graph, v, max_iterations, deadline, budget)
         for m in range(M):
             calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
-        if not calibrate:
-            break
         # The joint cost at this solve (the native graph is exactly it for this scale, but
-        # for the scale prior).
-        cost = graph.error(values) + float(np.sum(0.5 * (calib[:, 0] - prior_mean[0]) ** 2 / prior_cov[0, 0]))
+        # for the scale prior and the linearised factors' gap).
+        gap = base_graph.gap(values) if relinearised else 0.0
+        cost = graph.error(values) + gap + float(np.sum(0.5 * (calib[:, 0] - prior_mean[0]) ** 2 / prior_cov[0, 0]))
+        settled = abs(gap) <= LM_RELATIVE_TOL * cost + LM_ABSOLUTE_TOL
+        if not calibrate:
+            if settled or _out_of_budget(deadline, budget):
+                break
+            continue
         if fallback is not None:
             if not cost < last_cost:  # the extrapolated scale did not pay: back, go on plainly
                 values, calib = fallback
@@ -154,7 +179,7 @@ def alternating_refine(base_graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
         change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
         calib = new
-        if change < tol or _out_of_budget(deadline, budget):
+        if (change < tol and settled) or _out_of_budget(deadline, budget):
             break
         # Block coordinate descent creeps along the scale-geometry valley (the step shrinks
         # by a nearly constant ratio, ~0.95 per outer iteration on a noisy sim): extrapolate
@@ -280,7 +305,7 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
     calib0 = np.array([anchors.calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
     r = cfg.range
     result, graph, calib, covs, n_outer = alternating_refine(
-        motion_graph(track, log, anchors, native=v), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
+        NativeMotion(track, log, anchors), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
         np.array([1.0, 0.0]), hold.cov() if hold.held else anchors.calib_prior_cov(),
         calibrate=r.calibrate and not hold.held, max_outer=cfg.refine.max_outer,
         max_iterations=cfg.refine.max_iterations, deadline=deadline, budget=budget)
