@@ -209,6 +209,9 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     size = graph.size()
     while opt.iterations() < max_iterations and (deadline is None or time.monotonic() < deadline) \
             and not (budget is not None and budget.spent):
+        # Held while the iteration linearises there: a Python factor is then handed these
+        # values, not a copy of them all (window.Window._make says why).
+        at = opt.values()  # noqa: F841
         opt.iterate()
         if budget is not None:
             budget.spend(size)

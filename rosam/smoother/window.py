@@ -42,6 +42,7 @@ class Window:
         self.errors, self.stats = errors, stats
         self.lag = 1e12 if cfg.window.full_isam2 else cfg.window.lag_s
         self.isam = None
+        self._theta_view = None  # see _make
         self.lo = 0  # oldest keyframe still in the window
         self.betweens: deque[BetweenRecord] = deque()
         self.range_recs: deque[RangeRecord] = deque()
@@ -66,7 +67,14 @@ class Window:
         return {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values(), "stamps": {}, "betweens": 0}
 
     def _make(self):
-        return fixed_lag_smoother(self.wcfg, self.lag)
+        solver = fixed_lag_smoother(self.wcfg, self.lag)
+        # A Python view of the solver's own linearisation point, held for the solver's life:
+        # a Python factor (CustomFactor) evaluated by the solver is handed the values it is
+        # evaluated on, and pybind11 hands over the existing Python object of those values
+        # when there is one, else a copy of every value in the window, at every call. The
+        # view makes each call cost the factor, not the window (sim:tags online 2-4x).
+        self._theta_view = solver.getLinearizationPoint()
+        return solver
 
     def solver_update(self, graph, values, stamps) -> None:
         """The one call into the incremental solver (a seam for failure-injection tests)."""
@@ -468,4 +476,4 @@ class Window:
                 return
             except SOLVER_ERRORS as e:
                 self.errors(e, solver=True)
-        self.isam = None  # give up on the window; the next keyframe builds a fresh one
+        self.isam = self._theta_view = None  # give up on the window; the next keyframe builds a fresh one
