@@ -9,6 +9,11 @@ at a guess with a large covariance). After ``resets_after`` consecutive rejectio
 anchor's block goes back to its initial covariance with no cross terms (the filter had grown
 over-sure); a surveyed anchor whose resets keep coming after rejections that agree is in the
 wrong basin and is surveyed again.
+
+Several robots share the anchors: each robot's ranges are surveyed apart (a survey takes one
+robot's dead-reckoned positions as exact, and the anchor joins with that robot's cross terms),
+``at`` being the first index of the ranging robot's block in the state and ``robot`` its id;
+the first fit that passes brings the anchor in for every robot.
 """
 from __future__ import annotations
 
@@ -54,8 +59,8 @@ class AnchorLifecycle:
         self.pending: dict[str, str] = {}  # anchors seen but not in the state, and why
         self._P0: dict[str, np.ndarray] = {}
         self._surveyed: set[str] = set()
-        self._buffers: dict[str, deque] = {}
-        self._new: Counter[str] = Counter()
+        self._buffers: dict[tuple, deque] = {}  # (robot, anchor) -> its survey's ranges
+        self._new: Counter[tuple] = Counter()
         self._rejections: Counter[str] = Counter()
         self._run: dict[str, deque] = {}  # the current run of rejected innovations
         self._reset_times: dict[str, deque] = {}
@@ -66,7 +71,7 @@ class AnchorLifecycle:
         return slice(i, i + 2)
 
     # ------------------------------------------------------------------ entry
-    def _join(self, aid: str, xy, cov: np.ndarray, robot_cross: bool = False) -> None:
+    def _join(self, aid: str, xy, cov: np.ndarray, robot_cross: bool = False, at: int = 0) -> None:
         self._on_join(aid)
         kf = self.kf
         i = kf.grow(xy, np.zeros((2, 2)), q=self.q_other)
@@ -74,10 +79,10 @@ class AnchorLifecycle:
         if robot_cross:
             # Surveyed in the robot's frame: the anchor = robot position + fitted offset, so it
             # inherits the robot position's uncertainty and its correlations.
-            cross = kf.P[0:2, :i]
+            cross = kf.P[at:at + 2, :i]
             kf.P[i:i + 2, :i] = cross
             kf.P[:i, i:i + 2] = cross.T
-            kf.P[i:i + 2, i:i + 2] += kf.P[0:2, 0:2]
+            kf.P[i:i + 2, i:i + 2] += kf.P[at:at + 2, at:at + 2]
         self.index[aid] = i
         self._P0[aid] = kf.P[i:i + 2, i:i + 2].copy()
         if aid == self.reference:
@@ -88,38 +93,40 @@ class AnchorLifecycle:
         if sigma <= 0.0:
             self.kf.lock(self.index[aid], 2)
 
-    def add_unknown(self, aid: str, z: float) -> None:
+    def add_unknown(self, aid: str, z: float, at: int = 0) -> None:
         """Join at once (seed way 3) at the configured guess, else at the range's distance to
-        the robot's left."""
+        the (ranging) robot's left."""
         g = self.cfg.guesses.get(aid)
         if g is not None and len(g) >= 2:
             xy = [float(g[0]), float(g[1])]
         else:
             x = self.kf.x
-            th = x[2] + 0.5 * math.pi
-            xy = [x[0] + z * math.cos(th), x[1] + z * math.sin(th)]
+            th = x[at + 2] + 0.5 * math.pi
+            xy = [x[at] + z * math.cos(th), x[at + 1] + z * math.sin(th)]
         self._join(aid, xy, np.eye(2) * self.cfg.unknown_cov)
 
-    def survey(self, aid: str, z: float, scale: float, offset: float, sigma: float | None = None) -> None:
+    def survey(self, aid: str, z: float, scale: float, offset: float, sigma: float | None = None,
+               at: int = 0, robot=None) -> None:
         """Delayed initialisation: collect (dead-reckoned position, range, stated sigma) and
         join once the multilateration is well conditioned, unambiguous and, when the ranges
         state their sigma, consistent with it. Until then ``pending[aid]`` says why not."""
         cfg = self.survey_cfg
-        buf = self._buffers.setdefault(aid, deque(maxlen=cfg.max_ranges))
+        key = (robot, aid)
+        buf = self._buffers.setdefault(key, deque(maxlen=cfg.max_ranges))
         x, P = self.kf.x, self.kf.P
-        buf.append((x[0], x[1], z, sigma if sigma is not None else math.nan))
-        self._new[aid] += 1
+        buf.append((x[at], x[at + 1], z, sigma if sigma is not None else math.nan))
+        self._new[key] += 1
         if len(buf) < cfg.min_ranges:
             self.pending[aid] = f"collecting ranges ({len(buf)} of {cfg.min_ranges})"
             return
-        if self._new[aid] < cfg.every:
+        if self._new[key] < cfg.every:
             return
-        self._new[aid] = 0
-        reason = self._try_join(aid, np.asarray(buf), P, scale, offset)
+        self._new[key] = 0
+        reason = self._try_join(aid, np.asarray(buf), P, scale, offset, at)
         if reason:
             self.pending[aid] = reason
 
-    def _try_join(self, aid: str, data: np.ndarray, P: np.ndarray, scale: float, offset: float) -> str:
+    def _try_join(self, aid: str, data: np.ndarray, P: np.ndarray, scale: float, offset: float, at: int = 0) -> str:
         """Fit and join; returns why the anchor still waits ('' once it joined)."""
         cfg = self.survey_cfg
         pts = data[:, :2]
@@ -138,7 +145,7 @@ class AnchorLifecycle:
             # bends; a bend smaller than the robot's own position uncertainty may be drift,
             # so the fit's cost gap (which takes the positions as exact) does not count yet.
             bend = float(np.std(local[:, 1]))
-            robot_sigma = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[0:2, 0:2]))), 0.0))
+            robot_sigma = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[at:at + 2, at:at + 2]))), 0.0))
             if bend < cfg.bend_sigmas * robot_sigma:
                 return f"path too straight to tell the mirror image (bend {bend:.2f} m)"
         dist = np.maximum((data[:, 2] - offset) / max(scale, MIN_SCALE), 0.0)
@@ -161,10 +168,10 @@ class AnchorLifecycle:
                     f"ranges' {unit:.2f} m)")
         if stated_sigma is not None:
             self._statement(stated_sigma, fit.sigma, fit.inliers)
-        self._join(aid, fit.xy, fit.cov * cfg.cov_inflation, robot_cross=True)
+        self._join(aid, fit.xy, fit.cov * cfg.cov_inflation, robot_cross=True, at=at)
         self.stats.extra["anchors_surveyed"] += 1
         self._surveyed.add(aid)
-        del self._buffers[aid]
+        self._forget_survey(aid)
         self.pending.pop(aid, None)
         return ""
 
@@ -233,10 +240,18 @@ class AnchorLifecycle:
         self.kf.remove(i, 2)
         self.index = {a: (j - 2 if j > i else j) for a, j in self.index.items()}
         self._on_remove(i, 2)
-        for d in (self._P0, self._reset_times, self._rejections, self._run, self._buffers, self._new):
+        for d in (self._P0, self._reset_times, self._rejections, self._run):
             d.pop(aid, None)
+        self._forget_survey(aid)
         self._surveyed.discard(aid)
         self.pending[aid] = "surveyed again after repeated gate resets"
+
+    def _forget_survey(self, aid: str) -> None:
+        """Every robot's survey buffer of ``aid`` (it joined, or left to start again)."""
+        for key in [k for k in self._buffers if k[1] == aid]:
+            del self._buffers[key]
+        for key in [k for k in self._new if k[1] == aid]:
+            del self._new[key]
 
     # ------------------------------------------------------------------ numerical safety
     def carrying(self, direction: np.ndarray) -> str | None:

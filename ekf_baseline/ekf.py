@@ -14,7 +14,10 @@ updates must not race, seed) and composes parts with one job each:
   from the innovations, the seed's median pre-filter;
 - ``consistency.RangeConsistency``: per-anchor NIS windows against the chi-square; an anchor
   whose ranges persistently disagree with the state is suspended (the EKF leans on odometry);
-- ``start.StartHold``: with no start pose, the start from ranges to known anchors.
+- ``start.StartHold``: with no start pose, the start from ranges to known anchors;
+- ``robot.RobotPart``: what is the robot's own (its block's place in the state, prediction,
+  odometry noise factor, median pre-filter, range consistency, trajectory), so that the joint
+  EKF of several robots (``joint.JointEKF``) runs these very steps on each robot's part.
 
 Each range is one scalar update, gated on its NIS. It never touches files or ground truth;
 ``rosam.runner`` feeds it events.
@@ -29,23 +32,19 @@ import numpy as np
 
 from rosam.core.estimator import Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RangeEvent
-from rosam.core.noise_scale import NoiseScale
 from rosam.core.source import EstimatorContext
-from rosam.core.trajectory import Trajectory, TrajectoryRecorder
+from rosam.core.trajectory import Trajectory
 
 from .anchors import AnchorLifecycle
 from .config import EKFConfig
-from .consistency import RangeConsistency
 from .filter import KalmanFilter
-from .median import MedianPrefilter
 from .models import range_model
-from .prediction import Prediction
 from .range_calibration import RangeCalibrationState
+from .robot import ROBOT, RobotPart  # noqa: F401  (ROBOT: the robot block's size, for callers)
 from .running_sigma import RunningRangeSigma
 from .snapshot import AnchorSnapshot
-from .start import Start, StartHold, start_sigmas
+from .start import Start, StartHold, check_record, contradiction_record, judge_start, start_record
 
-ROBOT = 5  # x, y, theta, v, w
 MIN_KNOWN_FOR_START = 3  # known anchors that can fix a start position from ranges
 CHECK_FIT_EVERY_S = 0.1  # the start check's fixes: at most one per 0.1 s of data
 
@@ -56,6 +55,7 @@ def _wrap(a: float) -> float:
 
 class EKF:
     name = "ekf"
+    joint = "ekf_baseline.joint:JointEKF"  # several robots named before the stream (estimators.make_estimator)
 
     def __init__(self, config: EKFConfig | None = None, context: EstimatorContext | None = None):
         self.cfg = cfg = config or EKFConfig()
@@ -67,14 +67,12 @@ class EKF:
         s = cfg.start
         self.kf = KalmanFilter([start[0], start[1], start[2], 0.0, 0.0],
                                np.diag([s.sigma_xy ** 2, s.sigma_xy ** 2, s.sigma_theta ** 2, s.sigma_v ** 2, s.sigma_w ** 2]))
-        self.prediction = Prediction(self.kf, cfg.noise)
+        self.robot = RobotPart(self.kf, cfg, start[2], spill=not context.finite)
         self.calibration = RangeCalibrationState(self.kf, cfg.calibration)
         self.anchors = AnchorLifecycle(self.kf, cfg.anchors, cfg.survey, cfg.gate, cfg.noise.q_other, self.stats,
                                        sigma_floor=cfg.noise.range_sigma_min, reference=cfg.gauge.reference_anchor,
                                        on_join=self.calibration.anchor_joins, on_remove=self._removed,
                                        on_statement=self._statement_hint, range_sigma=self._survey_sigma)
-        c = cfg.consistency
-        self.consistency = RangeConsistency(c.window, c.median_ratio_max, c.enabled, c.persist_windows)
         self.range_sigma = RunningRangeSigma(cfg.noise.range_sigma, cfg.noise.range_sigma_window, cfg.noise.range_sigma_min,
                                               cfg.noise.range_sigma_max, cfg.noise.range_sigma_adaptive)
         # A stated sigma is a prior: the same estimate on innovations over the statement gives
@@ -86,22 +84,13 @@ class EKF:
         self.stated_factor = RunningRangeSigma(1.0, cfg.noise.range_sigma_window, 1.0 / cfg.noise.stated_factor_max, cfg.noise.stated_factor_max,
                                                 cfg.noise.range_sigma_adaptive)
         self._hints: list[float] = []
-        n = cfg.noise
-        self.odom_scale = NoiseScale(n.odometry_factor_min, n.odometry_factor_max, n.odometry_factor_prior,
-                                     n.range_sigma_window, n.odometry_factor_adaptive)
-        self.median = MedianPrefilter(cfg.gate.median_window, cfg.gate.median_max_age_s)
         # The last range (gated or not): its innovation, variance, NIS and whether it was used.
         self.y: float | None = None
         self.S: float | None = None
         self.nis: float | None = None
         self.accepted: bool | None = None
         self._t: float | None = None  # last processed event time
-        self._heading_odom = float(start[2])
-        self._track = TrajectoryRecorder(spill=not context.finite)  # live: its rows on disk, memory flat
-        known = {str(a.id): (a.x, a.y, a.sigma) for a in context.known_anchors}
-        for aid, v in cfg.anchors.known.items():
-            if str(aid) not in known and len(v) >= 2:
-                known[str(aid)] = (v[0], v[1], v[2] if len(v) > 2 else cfg.anchors.known_sigma)
+        known = self.known_anchors(context)
         self.hold: StartHold | None = None
         self._context = context
         # A stated start pose among known anchors is checked by the hold run beside the filter.
@@ -134,6 +123,22 @@ class EKF:
     def cal_index(self) -> dict[str, int]:
         return self.calibration.index
 
+    # the robot's own parts, by their names before they were the robot's
+    prediction = property(lambda self: self.robot.prediction)
+    odom_scale = property(lambda self: self.robot.odom_scale)
+    median = property(lambda self: self.robot.median)
+    consistency = property(lambda self: self.robot.consistency)
+    _track = property(lambda self: self.robot.track)
+
+    def known_anchors(self, context: EstimatorContext) -> dict[str, tuple[float, float, float]]:
+        """id -> (x, y, sigma): the source's known anchors, then the configured ones."""
+        cfg = self.cfg
+        known = {str(a.id): (a.x, a.y, a.sigma) for a in context.known_anchors}
+        for aid, v in cfg.anchors.known.items():
+            if str(aid) not in known and len(v) >= 2:
+                known[str(aid)] = (v[0], v[1], v[2] if len(v) > 2 else cfg.anchors.known_sigma)
+        return known
+
     # ------------------------------------------------------------------ protocol
     def process(self, event: Event) -> None:
         with self._lock:
@@ -150,7 +155,7 @@ class EKF:
                 if start is not None:
                     self._start(start)
                 return
-            self._dispatch(event)
+            self._dispatch(event, self.robot)
             if self._check is not None:
                 found = self._check.add(event)
                 if found is not None:
@@ -160,19 +165,12 @@ class EKF:
     def _judge_start(self, found: Start) -> None:
         """The stated start against the anchors' own: contradicted, the filter restarts from the
         anchors' start (the held events replayed)."""
-        pose = self._track.pose_at(found.t)
+        pose = self.robot.track.pose_at(found.t)
         if pose is None:
             return
-        m = start_sigmas(found, pose, self.cfg.start)
-        turn_s, shift_s = m.turn_sigmas, m.shift_sigmas
-        self.stats.extra["start_check"] = {"turn_sigmas": turn_s, "shift_sigmas": shift_s,
-                                           "heading_found": found.sigma_heading < math.pi}
-        if found.sigma_heading >= math.pi:
-            # The hold gave up on the heading (no motion, or none it could fit): its start is
-            # one fix from the first ranges, which a mirror image or too few anchors can put
-            # metres off (live, 3 anchors: 5 m at "70 sigma"); not enough to overrule a pose.
-            return
-        if max(turn_s, shift_s) <= self.cfg.start.check_sigmas:
+        m, contradicted = judge_start(found, pose, self.cfg.start)
+        self.stats.extra["start_check"] = check_record(found, m)
+        if not contradicted:
             return
         stated, stats, t_now = self._context.start_pose, self.stats, self._t
         # A fresh filter, as if no start pose had been given: the track recorded so far was
@@ -180,10 +178,7 @@ class EKF:
         # its first fix either).
         self.__init__(self.cfg, replace(self._context, start_pose=None))
         self.stats.__dict__.update(stats.__dict__)  # the new parts hold the new object: keep its identity
-        self.stats.extra["start_pose_contradicted"] = {
-            "stated": [float(v) for v in stated], "taken": [float(found.xy[0]), float(found.xy[1]), float(found.heading)],
-            "turn_deg": math.degrees(m.turn), "turn_sigmas": turn_s,
-            "shift_m": float(np.hypot(*m.shift)), "shift_sigmas": shift_s}
+        self.stats.extra["start_pose_contradicted"] = contradiction_record(stated, found, m)
         self._start(found)
         self._t = t_now
 
@@ -199,109 +194,117 @@ class EKF:
     def finish(self) -> None:
         with self._lock:
             self.stats.extra["range_sigma_m"] = float(self.range_sigma.sigma)
-            if self.odom_scale.samples:
-                self.stats.extra["odometry_noise_factor"] = float(self.odom_scale.factor)
+            if self.robot.odom_scale.samples:
+                self.stats.extra["odometry_noise_factor"] = float(self.robot.odom_scale.factor)
             if self.stated_factor.samples or self._hints:
                 self.stats.extra["stated_sigma_factor"] = float(self.stated_factor.sigma)
             self.stats.extra["anchors_in_state"] = len(self.anchors.index)
             self.stats.extra["pending"] = dict(self.anchors.pending)
-            self.stats.extra["range_consistency"] = self.consistency.report()
+            self.stats.extra["range_consistency"] = self.robot.consistency.report()
 
     def final_trajectory(self) -> Trajectory:
-        return self._track.trajectory()
+        return self.robot.track.trajectory()
 
     # ------------------------------------------------------------------ events
-    def _dispatch(self, event: Event) -> None:
-        if self.prediction.t_pose is None:
-            self.prediction.t_pose = event.t
+    def _dispatch(self, event: Event, r: RobotPart) -> None:
+        """One event of robot ``r``'s; whatever it does to the state, never a NaN."""
+        if r.prediction.t_pose is None:
+            r.prediction.t_pose = event.t
         x_before = self.kf.x.copy()
         try:
             if isinstance(event, OdometryEvent):
-                self._on_odometry(event)
+                self._on_odometry(event, r)
             elif isinstance(event, RangeEvent):
-                self._on_range(event)
+                self._on_range(event, r)
             else:
-                self.stats.events_dropped += 1
+                self._on_other(event, r)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError):
             self.stats.solver_recoveries += 1
         if not np.isfinite(self.kf.x).all():
             self.kf.x = x_before  # never emit NaN: forget the event's effect on the state
             self.stats.solver_recoveries += 1
 
-    def _start(self, start: Start) -> None:
-        kf = self.kf
-        kf.x[0:2] = start.xy
-        kf.x[2] = start.heading
-        kf.decorrelate(0, 3)
-        kf.P[0:2, 0:2] = start.cov
-        kf.P[2, 2] = start.sigma_heading ** 2
-        self._heading_odom = start.heading
-        self.prediction.t_pose = start.t
-        self.stats.extra["start_from_ranges"] = dict(t=start.t, xy=[float(v) for v in start.xy], heading=start.heading,
-                                                     sigma_heading=start.sigma_heading, anchors=start.n_anchors)
-        self.hold = None
-        for ev in start.held:
-            self._dispatch(ev)
+    def _on_other(self, event: Event, r: RobotPart) -> None:
+        self.stats.events_dropped += 1  # one robot's filter has no use for another robot's range
 
-    def _on_odometry(self, ev: OdometryEvent) -> None:
+    def _start(self, start: Start) -> None:
+        self.stats.extra["start_from_ranges"] = start_record(start)
+        self.hold = None
+        self._start_robot(start, self.robot)
+
+    def _start_robot(self, start: Start, r: RobotPart) -> None:
+        """Robot ``r`` at the start the hold found, its held events replayed from there."""
+        kf, a = self.kf, r.at
+        kf.x[a:a + 2] = start.xy
+        kf.x[a + 2] = start.heading
+        kf.decorrelate(a, 3)
+        kf.P[a:a + 2, a:a + 2] = start.cov
+        kf.P[a + 2, a + 2] = start.sigma_heading ** 2
+        r.heading_odom = start.heading
+        r.prediction.t_pose = start.t
+        for ev in start.held:
+            self._dispatch(ev, r)
+
+    def _on_odometry(self, ev: OdometryEvent, r: RobotPart) -> None:
         if not all(map(math.isfinite, (ev.dx, ev.dy, ev.dtheta))):
             self.stats.events_dropped += 1
             return
         cov = ev.cov_matrix()
         if cov is not None and not (cov.shape == (3, 3) and np.all(np.isfinite(cov)) and np.all(np.diag(cov) >= 0.0)):
             cov = None  # a stated covariance that is not one: the noise model instead
-        self.prediction.odometry(ev, cov)
+        r.prediction.odometry(ev, cov)
         self.calibration.odometry_seen()
-        self._heading_odom += ev.dtheta
+        r.heading_odom += ev.dtheta
+        a = r.at
         if self.cfg.gauge.heading_sigma > 0.0:
             # weak heading observation from the integrated odometry heading (seed failure 3)
-            if self.kf.update(np.array([2]), np.array([1.0]), _wrap(self._heading_odom - self.kf.x[2]),
+            if self.kf.update(np.array([a + 2]), np.array([1.0]), _wrap(r.heading_odom - self.kf.x[a + 2]),
                               self.cfg.gauge.heading_sigma ** 2):
-                self._odometry_learnt(np.array([0.0, 0.0, 1.0]))
-                self._after_update()
-        self._track.append(ev.t, self.kf.x[:3])
+                self._odometry_learnt(r, np.array([0.0, 0.0, 1.0]))
+                self._after_update(r)
+        r.track.append(ev.t, self.kf.x[a:a + 3])
 
-    def _on_range(self, ev: RangeEvent) -> None:
+    def _on_range(self, ev: RangeEvent, r: RobotPart) -> None:
         if not (math.isfinite(ev.range) and ev.range >= 0.0):
             self.stats.ranges_rejected += 1
             return
-        self.prediction.to_time(ev.t)
+        r.prediction.to_time(ev.t)
         aid = str(ev.anchor)
-        z = self.median(aid, ev.t, ev.range)
+        z = r.median(aid, ev.t, ev.range)
         sigma = ev.sigma if ev.sigma is not None and math.isfinite(ev.sigma) and ev.sigma > 0.0 else None
         if aid not in self.anchors.index:
             if self.cfg.anchors.init == "survey":
                 _, s, b = self.calibration.lookup(aid)
-                self.anchors.survey(aid, z, s, b, sigma)
+                self.anchors.survey(aid, z, s, b, sigma, at=r.at, robot=r.robot)
                 return
-            self.anchors.add_unknown(aid, z)
-        self._update_range(aid, z, sigma)
-        if not self.prediction.has_odometry:
-            self._track.append(ev.t, self.kf.x[:3])  # ranges alone: the pose after each update
+            self.anchors.add_unknown(aid, z, at=r.at)
+        self._update_range(r, aid, z, sigma)
+        if not r.prediction.has_odometry:
+            r.track.append(ev.t, self.kf.x[r.at:r.at + 3])  # ranges alone: the pose after each update
 
-    def _update_range(self, aid: str, z: float, sigma: float | None) -> None:
-        kf = self.kf
+    def _update_range(self, r: RobotPart, aid: str, z: float, sigma: float | None) -> None:
+        kf, a = self.kf, r.at
         ia = self.anchors.index[aid]
         ic, s, b = self.calibration.lookup(aid)
-        h, d_rob, d_anc, d_cal = range_model(kf.x[0:2], kf.x[ia:ia + 2], s, b, self.cfg.numerics.distance_floor)
+        h, d_rob, d_anc, d_cal = range_model(kf.x[a:a + 2], kf.x[ia:ia + 2], s, b, self.cfg.numerics.distance_floor)
         if ic is None:
-            idx, H = np.array([0, 1, ia, ia + 1]), np.concatenate([d_rob, d_anc])
+            idx, H = np.array([a, a + 1, ia, ia + 1]), np.concatenate([d_rob, d_anc])
         else:
-            idx, H = np.array([0, 1, ia, ia + 1, ic, ic + 1]), np.concatenate([d_rob, d_anc, d_cal])
+            idx, H = np.array([a, a + 1, ia, ia + 1, ic, ic + 1]), np.concatenate([d_rob, d_anc, d_cal])
         R = (sigma * self.stated_factor.sigma if sigma else self.range_sigma.sigma) ** 2
         y = z - h
         S = kf.innovation_variance(idx, H, R)
         self.y, self.S, self.nis = y, S, y * y / S
-        pred = self.prediction
+        pred = r.prediction
         if pred.has_odometry and S > 0.0:
-            self.odom_scale.add(y * y / S, pred.odom_factor * float(d_rob @ pred.D[:2, :2] @ d_rob) / S)
-            pred.odom_factor = self.odom_scale.factor
+            r.odom_scale.add(y * y / S, pred.odom_factor * float(d_rob @ pred.D[:2, :2] @ d_rob) / S)
+            pred.odom_factor = r.odom_scale.factor
         if sigma:
             self.stated_factor.add(y / sigma, (S - R) / (sigma * sigma))
         else:
             self.range_sigma.add(y, S - R)
-        self.consistency.add(aid, y, self.nis, act=sigma is not None or self.cfg.consistency.suspend_adaptive)
-        if self.consistency.suspended(aid):
+        r.consistency.add(aid, y, self.nis, act=sigma is not None or self.cfg.consistency.suspend_adaptive)
+        if r.consistency.suspended(aid):
             self.accepted = False  # its ranges disagree with the state: lean on odometry
             self.stats.ranges_rejected += 1
             return
@@ -309,20 +312,21 @@ class EKF:
         if gate > 0.0 and self.nis > gate:
             self.accepted = False
             self.stats.ranges_rejected += 1
-            self.anchors.rejected(aid, y, S, self.prediction.t_pose)
+            self.anchors.rejected(aid, y, S, pred.t_pose)
             return
         self.anchors.accepted(aid)
         self.accepted = kf.update(idx, H, y, R)
         if self.accepted:
             self.stats.ranges_used += 1
-            self._odometry_learnt(np.array([d_rob[0], d_rob[1], 0.0]))
-            self._after_update()
+            self._odometry_learnt(r, np.array([d_rob[0], d_rob[1], 0.0]))
+            self._after_update(r)
 
-    def _odometry_learnt(self, h_pose: np.ndarray) -> None:
-        """The update's (I - K H) on the pose's sensitivity to the odometry factor."""
-        A = np.eye(3) - np.outer(self.kf.K[:3], h_pose)
-        D = self.prediction.D
-        self.prediction.D = A @ D @ A.T
+    def _odometry_learnt(self, r: RobotPart, h_pose: np.ndarray) -> None:
+        """The update's (I - K H) on the pose's sensitivity to robot ``r``'s odometry factor."""
+        a = r.at
+        A = np.eye(3) - np.outer(self.kf.K[a:a + 3], h_pose)
+        D = r.prediction.D
+        r.prediction.D = A @ D @ A.T
 
     def _survey_sigma(self, stated: float | None) -> float:
         """The survey's unit: a statement times the data's factor on statements, else the
@@ -341,11 +345,12 @@ class EKF:
 
     def _removed(self, i: int, k: int) -> None:
         self.calibration.removed(i, k)
-        self.consistency.retain(self.anchors.index)  # a re-surveyed anchor starts consistent
+        self.robot.consistency.retain(self.anchors.index)  # a re-surveyed anchor starts consistent
 
     # ------------------------------------------------------------------ numerical safety
-    def _after_update(self) -> None:
-        self.kf.x[2] = _wrap(self.kf.x[2])
+    def _after_update(self, *robots: RobotPart) -> None:
+        for r in robots:
+            self.kf.x[r.at + 2] = _wrap(self.kf.x[r.at + 2])
         every = self.cfg.numerics.psd_check_every
         if every > 0 and self.kf.updates % every == 0:
             self._check_definite()

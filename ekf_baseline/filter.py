@@ -108,43 +108,54 @@ class KalmanFilter:
         self._q_free = None
 
     def predict(self, robot_x, dx_dtheta: float, dy_dtheta: float, steps: float, Q_pose=None,
-                cv: tuple[float, float, float] | None = None) -> None:
+                cv: tuple[float, float, float] | None = None, at: int = 0, step_noise: np.ndarray | None = None) -> None:
         """x <- f(x), P <- F P F^T + Q, for a motion that changes only the robot block.
 
         F is the identity but for d x / d theta and d y / d theta (an odometry step) and, for
         the constant-velocity step, ``cv`` = (d x / d v, d y / d v, d theta / d w): applied as
         row and column operations, O(n). ``steps`` scales the cached per-step Q of the other
-        entries; ``Q_pose`` (3x3) is the noise of this motion on (x, y, theta).
+        entries; ``Q_pose`` (3x3) is the noise of this motion on (x, y, theta). ``at``: the
+        first index of the robot block [x, y, theta, v, w] (several robots share a state);
+        ``step_noise``: the variance added to each entry in place of ``steps`` times its per-step
+        Q (several robots: each entry's noise once per time, not once per robot's prediction).
         """
-        self.x[:len(robot_x)] = robot_x
+        a = at
+        self.x[a:a + len(robot_x)] = robot_x
         P = self.P
-        row2 = P[2, :].copy() if cv is not None else P[2, :]
-        P[0, :] += dx_dtheta * row2
-        P[1, :] += dy_dtheta * row2
+        row2 = P[a + 2, :].copy() if cv is not None else P[a + 2, :]
+        P[a, :] += dx_dtheta * row2
+        P[a + 1, :] += dy_dtheta * row2
         if cv is not None:
-            P[0, :] += cv[0] * P[3, :]
-            P[1, :] += cv[1] * P[3, :]
-            P[2, :] += cv[2] * P[4, :]
-        col2 = P[:, 2].copy() if cv is not None else P[:, 2]
-        P[:, 0] += dx_dtheta * col2
-        P[:, 1] += dy_dtheta * col2
+            P[a, :] += cv[0] * P[a + 3, :]
+            P[a + 1, :] += cv[1] * P[a + 3, :]
+            P[a + 2, :] += cv[2] * P[a + 4, :]
+        col2 = P[:, a + 2].copy() if cv is not None else P[:, a + 2]
+        P[:, a] += dx_dtheta * col2
+        P[:, a + 1] += dy_dtheta * col2
         if cv is not None:
-            P[:, 0] += cv[0] * P[:, 3]
-            P[:, 1] += cv[1] * P[:, 3]
-            P[:, 2] += cv[2] * P[:, 4]
+            P[:, a] += cv[0] * P[:, a + 3]
+            P[:, a + 1] += cv[1] * P[:, a + 3]
+            P[:, a + 2] += cv[2] * P[:, a + 4]
         # The row and column operations round differently: restore the exact symmetry of
         # the rows they touched (O(n)), as the seed symmetrises after every step.
-        P[3:, :3] = P[:3, 3:].T
-        block = P[:3, :3]
+        P[a + 3:, a:a + 3] = P[a:a + 3, a + 3:].T
+        P[:a, a:a + 3] = P[a:a + 3, :a].T
+        block = P[a:a + 3, a:a + 3]
         mean = block + block.T
         mean *= 0.5
         block[...] = mean
-        if steps > 0.0:
-            if self._q_free is None:
-                self._q_free = np.where(self.locked, 0.0, self.q)
-            self._diagonal()[...] += steps * self._q_free  # a view: P.flat[...] copied it out and back
+        if step_noise is not None:
+            self._diagonal()[...] += step_noise
+        elif steps > 0.0:
+            self._diagonal()[...] += steps * self.q_free()  # a view: P.flat[...] copied it out and back
         if Q_pose is not None:
-            P[:3, :3] += Q_pose
+            P[a:a + 3, a:a + 3] += Q_pose
+
+    def q_free(self) -> np.ndarray:
+        """The per-step process noise of each entry, 0 where locked (cached)."""
+        if self._q_free is None:
+            self._q_free = np.where(self.locked, 0.0, self.q)
+        return self._q_free
 
     # ------------------------------------------------------------------ update
     def innovation_variance(self, idx: np.ndarray, h: np.ndarray, R: float) -> float:

@@ -39,9 +39,16 @@ def _wrap(a: float) -> float:
 
 
 class Prediction:
-    def __init__(self, kf: KalmanFilter, cfg: NoiseConfig):
+    """One robot's prediction. ``at``: the first index of its block [x, y, theta, v, w] in the
+    state (0 for one robot; the owner moves it when entries before it leave). ``step_noise``:
+    None, or ``f(prediction, steps, t) -> variance per entry`` that replaces the per-step Q of
+    every entry for a step of ``steps`` ending at ``t`` (several robots share the state)."""
+
+    def __init__(self, kf: KalmanFilter, cfg: NoiseConfig, at: int = 0, step_noise=None):
         self.kf = kf
         self.cfg = cfg
+        self.at = at
+        self.step_noise = step_noise
         self.t_pose: float | None = None  # the time the pose in x refers to
         self.t_odom: float | None = None  # end of the last odometry interval
         self.has_odometry = False
@@ -51,8 +58,8 @@ class Prediction:
         self._stated = False  # the last increment stated its covariance
         self._wheel_model = any(s > 0.0 for s in (cfg.odom_sigma_d, cfg.odom_sigma_lateral,
                                                    cfg.odom_sigma_h_per_m, cfg.odom_sigma_h_per_rad))
-        kf.set_process_noise(3, cfg.q_v ** 2)  # random walk of v, w until odometry drives them
-        kf.set_process_noise(4, cfg.q_w ** 2)
+        kf.set_process_noise(at + 3, cfg.q_v ** 2)  # random walk of v, w until odometry drives them
+        kf.set_process_noise(at + 4, cfg.q_w ** 2)
         # The odometry's noise is its model's (or statement's) times ``odom_factor``, learnt
         # from the ranges (rosam.core.noise_scale); ``D`` is d P_pose / d odom_factor, the
         # sensitivity of the pose covariance to it, carried like P (F D F^T + Q, and the
@@ -83,9 +90,9 @@ class Prediction:
         dt = t - self.t_pose
         if dt <= 0.0:
             return
-        x = self.kf.x
-        theta, v, w = float(x[2]), float(x[3]), float(x[4])
-        robot, F = constant_velocity_motion(x[:5], dt, self._lateral_v)
+        a, x = self.at, self.kf.x
+        theta, v, w = float(x[a + 2]), float(x[a + 3]), float(x[a + 4])
+        robot, F = constant_velocity_motion(x[a:a + 5], dt, self._lateral_v)
         robot[2] = _wrap(robot[2])
         steps = dt * self.cfg.predict_rate_hz
         Q = None
@@ -98,37 +105,42 @@ class Prediction:
                 Q = self._add_odometry_noise(Q, F[0, 2], F[1, 2])
         else:
             Q = self._pose_noise(steps, theta, None)
-        self.kf.predict(robot, F[0, 2], F[1, 2], steps, Q, cv=(F[0, 3], F[1, 3], F[2, 4]))
+        self.kf.predict(robot, F[0, 2], F[1, 2], steps, Q, cv=(F[0, 3], F[1, 3], F[2, 4]), at=a,
+                        step_noise=self._step_noise(steps, t))
         self.t_pose = t
+
+    def _step_noise(self, steps: float, t: float):
+        return None if self.step_noise is None else self.step_noise(self, steps, t)
 
     def odometry(self, ev: OdometryEvent, cov: np.ndarray | None) -> None:
         """Apply what is left of the increment after the extrapolation since the last one;
         v, w (and the sideways speed) are then the odometry's."""
-        kf, cfg = self.kf, self.cfg
+        kf, cfg, a = self.kf, self.cfg, self.at
         interval = ev.t - self.t_odom if self.t_odom is not None else 0.0
         dt = max(ev.t - self.t_pose, 0.0)
         U = (ev.dx, ev.dy, ev.dtheta)
         rest = se2.between(self._extrapolated, U) if np.any(self._extrapolated) else U
         self._extrapolated = np.zeros(3)
-        theta = float(kf.x[2])
-        robot, F = odometry_motion(kf.x[:5], rest[0], rest[1], rest[2])
+        theta = float(kf.x[a + 2])
+        robot, F = odometry_motion(kf.x[a:a + 5], rest[0], rest[1], rest[2])
         robot[2] = _wrap(robot[2])
         steps = dt * cfg.predict_rate_hz
         Q = stated_noise(theta, cov) if cov is not None else self._pose_noise(steps, theta, rest)
-        kf.predict(robot, F[0, 2], F[1, 2], steps, self._add_odometry_noise(Q, F[0, 2], F[1, 2]))
+        kf.predict(robot, F[0, 2], F[1, 2], steps, self._add_odometry_noise(Q, F[0, 2], F[1, 2]), at=a,
+                   step_noise=self._step_noise(steps, ev.t))
         span = interval if interval > 0.0 else dt
         if interval > 0.0:
             self._intervals.append(interval)
             typical = statistics.median(self._intervals)
             span = min(max(interval, typical / INTERVAL_CLAMP), INTERVAL_CLAMP * typical)
         # v and w are now the odometry's, not estimated: their correlations go.
-        kf.x[3] = ev.dx / span if span > 0.0 else 0.0
-        kf.x[4] = ev.dtheta / span if span > 0.0 else 0.0
+        kf.x[a + 3] = ev.dx / span if span > 0.0 else 0.0
+        kf.x[a + 4] = ev.dtheta / span if span > 0.0 else 0.0
         self._lateral_v = ev.dy / span if span > 0.0 else 0.0
-        kf.decorrelate(3, 2, np.eye(2) * cfg.q_other)
+        kf.decorrelate(a + 3, 2, np.eye(2) * cfg.q_other)
         if not self.has_odometry:
-            kf.set_process_noise(3, cfg.q_other)
-            kf.set_process_noise(4, cfg.q_other)
+            kf.set_process_noise(a + 3, cfg.q_other)
+            kf.set_process_noise(a + 4, cfg.q_other)
         self.has_odometry = True
         self._stated = cov is not None
         self.t_odom = self.t_pose = ev.t

@@ -101,3 +101,31 @@ def start_sigmas(found: Start, pose, cfg: StartConfig) -> StartMisfit:
     except np.linalg.LinAlgError:
         shift_s = 0.0
     return StartMisfit(turn, d, turn_s, shift_s)
+
+
+def judge_start(found: Start, pose, cfg: StartConfig) -> tuple[StartMisfit, bool]:
+    """(the misfit of a stated start dead-reckoned to the hold's first fix, whether the anchors
+    contradict it). Only a start whose heading the hold found can be contradicted: a start
+    from one fix of the first ranges (no motion, or none it could fit) can be metres off
+    under a mirror image or too few anchors (live, 3 anchors: 5 m at "70 sigma"), not enough
+    to overrule a pose."""
+    m = start_sigmas(found, pose, cfg)
+    return m, found.sigma_heading < math.pi and max(m.turn_sigmas, m.shift_sigmas) > cfg.check_sigmas
+
+
+def start_record(found: Start) -> dict:
+    """stats.extra["start_from_ranges"]: where the hold started the robot."""
+    return dict(t=found.t, xy=[float(v) for v in found.xy], heading=found.heading,
+                sigma_heading=found.sigma_heading, anchors=found.n_anchors)
+
+
+def check_record(found: Start, m: StartMisfit) -> dict:
+    """stats.extra["start_check"]: the stated start against the anchors' own, in sigmas."""
+    return {"turn_sigmas": m.turn_sigmas, "shift_sigmas": m.shift_sigmas, "heading_found": found.sigma_heading < math.pi}
+
+
+def contradiction_record(stated, found: Start, m: StartMisfit) -> dict:
+    """stats.extra["start_pose_contradicted"]: the stated start, the one taken, by how much."""
+    return {"stated": [float(v) for v in stated], "taken": [float(found.xy[0]), float(found.xy[1]), float(found.heading)],
+            "turn_deg": math.degrees(m.turn), "turn_sigmas": m.turn_sigmas,
+            "shift_m": float(np.hypot(*m.shift)), "shift_sigmas": m.shift_sigmas}
