@@ -10,7 +10,7 @@ joins with a prior on its own first keyframe:
 - its stated start pose, when the source states every robot's (one frame for all); or
 - with 3+ known anchors, the start the known anchors fix (``StartHold``, as for one robot),
   once the window runs; the heading is then left to the ranges (its prior is wide).
-- else, from its ranges to the anchors the window has mapped (placement.py).
+- else, from its ranges to the anchors the window has mapped (rosam.core.placement).
 A robot that is silent for over half the lag re-joins the same way, from its dead-reckoned
 pose: the window has marginalised its last keyframe by then.
 
@@ -27,12 +27,12 @@ import numpy as np
 
 from rosam.core.estimator import Estimate, EstimatorStats
 from rosam.core.events import Event, OdometryEvent, RobotRangeEvent
+from rosam.core.placement import Placement
 from rosam.core.se2 import integrate
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory
 
 from .graph import BetweenRecord, RobotRangeRecord, X, robot_range
-from .placement import Placement
 from .robots import MultiTrack
 from .smoother import Smoother
 from .startup import StartHold

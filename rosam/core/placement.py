@@ -1,10 +1,11 @@
-"""Placing a robot in the frame of a window of several robots, from its ranges to the anchors
-already mapped: where it is (a fix on its latest ranges, ``rosam.core.trilateration``) and,
-with odometry, which way it faces (its own dead-reckoned path turned until its ranges agree
-with the map, ``rosam.core.heading.start_misfit``). The robot joins once the heading's sigma,
-from that fit, is below ``startup.place_heading_sigma``: an angle, so the rule is the same in
-a room and on a kilometre field. Until then its events are kept (``startup.window_s`` of
-ranges count for the fix, the last window lag's worth for the heading) and nothing else.
+"""Placing a robot in the frame of an estimate of several robots (the smoother's window, the
+joint EKF's state) from its ranges to the anchors already mapped: where it is (a fix on its
+latest ranges, ``rosam.core.trilateration``) and, with odometry, which way it faces (its own
+dead-reckoned path turned until its ranges agree with the map,
+``rosam.core.heading.start_misfit``). The robot joins once the heading's sigma, from that fit,
+is below ``heading_sigma``: an angle, so the rule is the same in a room and on a kilometre
+field. Until then its events are kept (``fix_window_s`` of ranges count for the fix, the last
+``span_s`` for the heading) and nothing else. Numpy only, so both estimators use it.
 """
 from __future__ import annotations
 
@@ -13,19 +14,10 @@ from collections import deque
 
 import numpy as np
 
-from rosam.core.events import Event, OdometryEvent, RangeEvent
-from rosam.core.heading import start_misfit
-from rosam.core.se2 import integrate
-from rosam.core.trilateration import StartFinder
-
-from .motion import compose
-
-
-def _between(a, b) -> np.ndarray:
-    """b in a's frame (SE(2))."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi])
+from .events import Event, OdometryEvent, RangeEvent
+from .heading import start_misfit
+from .se2 import between, compose, integrate
+from .trilateration import StartFinder
 
 
 class Placement:
@@ -72,7 +64,7 @@ class Placement:
         if not self.has_odometry:  # nothing to turn: no heading to find
             cov[2, 2] = math.pi ** 2
             return np.array([fix.xy[0], fix.xy[1], 0.0]), cov
-        rel = np.array([_between(q_f, p)[:2] for _, _, _, p in rs])
+        rel = np.array([between(q_f, p)[:2] for _, _, _, p in rs])
         A = np.array([anchors[a] for _, a, _, _ in rs], dtype=float)
         z = np.array([z for _, _, z, _ in rs])
         m = start_misfit(fix.xy, np.asarray(fix.xy) + rel, A, z, range_sigma)
@@ -81,4 +73,4 @@ class Placement:
         at_fix = np.array([fix.xy[0] + m.shift[0], fix.xy[1] + m.shift[1], m.turn])
         cov[:2, :2] = m.shift_cov + cov[:2, :2]
         cov[2, 2] = m.turn_sigma ** 2
-        return compose(at_fix, _between(q_f, self.pose)), cov
+        return compose(at_fix, between(q_f, self.pose)), cov
