@@ -161,6 +161,15 @@ class StartConfig:
     check_sigmas: float = knob(5.0, lo=0.0, lo_open=True, hi=INF, why="a stated start pose among 3+ known anchors is checked "
                                "against the start the hold would find; beyond this many sigmas it contradicts them: the "
                                "filter restarts from the anchors' start")
+    # Several robots in one state (joint.JointEKF): a robot with no stated start and fewer than 3
+    # known anchors is placed from its ranges to the anchors already in the state (rosam.core.placement).
+    place_heading_sigma: float = knob(0.1, lo=0.0, lo_open=True, hi=INF, hi_open=True, why=(
+        "several robots: a robot with no stated start joins the state once its ranges to the mapped anchors fix its "
+        "heading this well (rad; an angle, so one value for a room and a kilometre field; the smoother's "
+        "rosam.startup.place_heading_sigma)"))
+    place_span_s: float = knob(10.0, lo=0.0, lo_open=True, hi=INF, hi_open=True, why=(
+        "several robots: s of a waiting robot's ranges and dead-reckoned path its heading is fitted on (the "
+        "smoother: its window's lag)"))
 
 
 @dataclass

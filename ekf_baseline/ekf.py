@@ -49,6 +49,11 @@ MIN_KNOWN_FOR_START = 3  # known anchors that can fix a start position from rang
 CHECK_FIT_EVERY_S = 0.1  # the start check's fixes: at most one per 0.1 s of data
 
 
+def start_cov(s) -> np.ndarray:
+    """The robot block's covariance at a stated start (``StartConfig`` s): the start is the frame."""
+    return np.diag([s.sigma_xy ** 2, s.sigma_xy ** 2, s.sigma_theta ** 2, s.sigma_v ** 2, s.sigma_w ** 2])
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -64,9 +69,7 @@ class EKF:
         self.stats.extra.update(psd_resets=0)
         self._lock = getattr(self, "_lock", None) or threading.Lock()  # a restart keeps the one held
         start = context.start_pose or (0.0, 0.0, 0.0)
-        s = cfg.start
-        self.kf = KalmanFilter([start[0], start[1], start[2], 0.0, 0.0],
-                               np.diag([s.sigma_xy ** 2, s.sigma_xy ** 2, s.sigma_theta ** 2, s.sigma_v ** 2, s.sigma_w ** 2]))
+        self.kf = KalmanFilter([start[0], start[1], start[2], 0.0, 0.0], start_cov(cfg.start))
         self.robot = RobotPart(self.kf, cfg, start[2], spill=not context.finite)
         self.calibration = RangeCalibrationState(self.kf, cfg.calibration)
         self.anchors = AnchorLifecycle(self.kf, cfg.anchors, cfg.survey, cfg.gate, cfg.noise.q_other, self.stats,
@@ -91,18 +94,8 @@ class EKF:
         self.accepted: bool | None = None
         self._t: float | None = None  # last processed event time
         known = self.known_anchors(context)
-        self.hold: StartHold | None = None
         self._context = context
-        # A stated start pose among known anchors is checked by the hold run beside the filter.
-        self._check: StartHold | None = None
-        if len(known) >= MIN_KNOWN_FOR_START:
-            if context.start_pose is None:
-                self.hold = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma)
-            else:
-                # A check beside the running filter: a fix ten times a second is enough to see
-                # the fixes move (or jump: a first fix on a mirror image), none is waited for.
-                self._check = StartHold({a: v[:2] for a, v in known.items()}, cfg.start, cfg.noise.range_sigma,
-                                        fit_every_s=CHECK_FIT_EVERY_S)
+        self.hold, self._check = self._start_holds(known, stated=context.start_pose is not None)
         for aid, (x, y, sigma) in known.items():
             self.anchors.add_known(aid, x, y, sigma)
 
@@ -130,6 +123,18 @@ class EKF:
     consistency = property(lambda self: self.robot.consistency)
     _track = property(lambda self: self.robot.track)
 
+    def _start_holds(self, known: dict, stated: bool) -> tuple[StartHold | None, StartHold | None]:
+        """(the hold that waits for a start from 3+ known anchors when none is stated, the check
+        of a stated start among them run beside the filter), either None."""
+        if len(known) < MIN_KNOWN_FOR_START:
+            return None, None
+        cfg, xy = self.cfg, {a: v[:2] for a, v in known.items()}
+        if not stated:
+            return StartHold(xy, cfg.start, cfg.noise.range_sigma), None
+        # A check beside the running filter: a fix ten times a second is enough to see the
+        # fixes move (or jump: a first fix on a mirror image), none is waited for.
+        return None, StartHold(xy, cfg.start, cfg.noise.range_sigma, fit_every_s=CHECK_FIT_EVERY_S)
+
     def known_anchors(self, context: EstimatorContext) -> dict[str, tuple[float, float, float]]:
         """id -> (x, y, sigma): the source's known anchors, then the configured ones."""
         cfg = self.cfg
@@ -142,25 +147,33 @@ class EKF:
     # ------------------------------------------------------------------ protocol
     def process(self, event: Event) -> None:
         with self._lock:
-            t = getattr(event, "t", None)
-            if t is None or not math.isfinite(t):
-                self.stats.events_dropped += 1
-                return
-            if self._t is not None and t < self._t:
-                self.stats.events_dropped += 1  # older than the last update (seed failure 5)
-                return
-            self._t = t
-            if self.hold is not None:
-                start = self.hold.add(event)
-                if start is not None:
-                    self._start(start)
-                return
-            self._dispatch(event, self.robot)
-            if self._check is not None:
-                found = self._check.add(event)
-                if found is not None:
-                    self._check = None
-                    self._judge_start(found)
+            if not self._stale(event):
+                self._route(event)
+
+    def _stale(self, event: Event) -> bool:
+        """An event without a usable time, or older than the last (dropped); else its time is now."""
+        t = getattr(event, "t", None)
+        if t is None or not math.isfinite(t):
+            self.stats.events_dropped += 1
+            return True
+        if self._t is not None and t < self._t:
+            self.stats.events_dropped += 1  # older than the last update (seed failure 5)
+            return True
+        self._t = t
+        return False
+
+    def _route(self, event: Event) -> None:
+        if self.hold is not None:
+            start = self.hold.add(event)
+            if start is not None:
+                self._start(start)
+            return
+        self._dispatch(event, self.robot)
+        if self._check is not None:
+            found = self._check.add(event)
+            if found is not None:
+                self._check = None
+                self._judge_start(found)
 
     def _judge_start(self, found: Start) -> None:
         """The stated start against the anchors' own: contradicted, the filter restarts from the

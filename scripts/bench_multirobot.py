@@ -1,6 +1,6 @@
 """Several robots in one estimate against each robot alone, on the same data (issue 23).
 
-    .venv/bin/python scripts/bench_multirobot.py [--quick] [--json FILE]
+    .venv/bin/python scripts/bench_multirobot.py [--quick] [-e rosam|ekf] [--json FILE]
 
 Per case: the joint run (`rosam run SPEC`, every robot, robot-to-robot ranges used) and one
 run per robot of the very same events (`SPEC&robot=ID`). It prints, per robot, online and
@@ -8,7 +8,8 @@ final ATE joint / alone (each robot aligned on its own), the online median error
 tracking, the joint ATE under one alignment against the mean per-robot ATE, and the
 whole-run cost (online pass + refine, in-process wall time) joint / sum of the one-robot
 runs. The runs of one case are interleaved in one process, so a loaded machine slows them
-alike; quote the ratios, not the seconds.
+alike; quote the ratios, not the seconds. ``-e ekf``: the same for the EKF (the joint-state
+EKF against one EKF per robot).
 """
 from __future__ import annotations
 
@@ -91,11 +92,12 @@ def report(rows: list[dict]) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="two short cases (checks the script works)")
+    p.add_argument("-e", "--estimator", default="rosam", choices=("rosam", "ekf"), help="the estimator (default rosam)")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
     rows = []
     for spec in QUICK if args.quick else CASES:
-        rows.append(case(spec))
+        rows.append(case(spec, args.estimator))
         print(f"done {spec}", file=sys.stderr, flush=True)
     report(rows)
     if args.json:

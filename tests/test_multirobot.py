@@ -25,10 +25,12 @@ def _named(events, robot):
 
 
 def two_robots(spec_a="sim:default?seed=1&duration_s=40", spec_b="sim:default?seed=2&duration_s=40",
-               robot_ranges=0):
+               robot_ranges=0, announced=True):
     """Two sims as robots A and B of one stream (time-merged), each with its own truth; the
     anchors of A are the stream's truth (B's share ids with other positions, which a per-robot
-    estimate never mixes). ``robot_ranges``: that many robot-to-robot ranges to drop."""
+    estimate never mixes). ``robot_ranges``: that many robot-to-robot ranges to drop.
+    ``announced`` False: the robots are not named before the stream (every estimator then runs
+    one copy per robot, as for a live module's tags)."""
     cfg = Config()
     a, b = open_source(spec_a, cfg), open_source(spec_b, cfg)
     events = list(heapq.merge(_named(a, "A"), _named(b, "B"), key=lambda e: e.t))
@@ -38,7 +40,7 @@ def two_robots(spec_a="sim:default?seed=1&duration_s=40", spec_b="sim:default?se
     events.sort(key=lambda e: e.t)
     gt = GroundTruth(a.meta.ground_truth.trajectory.__class__.empty(), dict(a.meta.ground_truth.anchors),
                      robots={"A": a.meta.ground_truth.trajectory, "B": b.meta.ground_truth.trajectory})
-    meta = SourceMeta("two", start_pose=a.meta.start_pose, ground_truth=gt, robots=["A", "B"],
+    meta = SourceMeta("two", start_pose=a.meta.start_pose, ground_truth=gt, robots=["A", "B"] if announced else [],
                       start_poses={"A": a.meta.start_pose, "B": b.meta.start_pose})
     return Source(meta, events), a, b
 
@@ -60,7 +62,9 @@ def test_one_robot_wrapped_is_the_estimator_itself():
 
 
 def test_each_robot_scores_what_it_scores_alone(tmp_path):
-    src, a, b = two_robots(robot_ranges=7)
+    """Robots not named before the stream: the EKF too runs one copy per robot (its joint form
+    needs the robots named; test_multirobot_ekf.py), each scoring what it scores alone."""
+    src, a, b = two_robots(robot_ranges=7, announced=False)
     res = run_pipeline(src, ["ekf", "deadreckoning"], Config(), out=tmp_path / "out", refine=False, progress=False)
     m = res.metrics["estimators"]
     alone = {r: run_pipeline(s, ["ekf", "deadreckoning"], Config(), refine=False, progress=False).metrics["estimators"]
@@ -188,8 +192,11 @@ def test_left_out_robot_ranges_and_robots_are_warned():
     src = Source(src.meta, events)
     res = run_pipeline(src, ["rosam", "ekf"], Config(), refine=False, progress=False)
     w = " | ".join(res.metrics["warnings"])
+    for name in ("rosam", "ekf"):
+        assert f"{name}: 1 robot-to-robot range(s) came while one of their robots was not in the estimate" in w
+    unnamed = Source(dataclasses.replace(src.meta, robots=[]), events)  # robots not named: one EKF per robot
+    w = " | ".join(run_pipeline(unnamed, ["ekf"], Config(), refine=False, progress=False).metrics["warnings"])
     assert "ekf estimates each robot alone: 21 robot-to-robot range(s) were not used" in w
-    assert "rosam: 1 robot-to-robot range(s) came while one of their robots was not in the estimate" in w
 
 
 def test_a_robot_without_a_start_is_placed_from_the_mapped_anchors():
