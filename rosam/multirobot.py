@@ -7,8 +7,9 @@ protocol (which then speaks for its first robot), ``robots()``, ``estimate_of(ro
 ``final_trajectory_of(robot)``, ``refined_of(robot)`` and ``stats_of(robot)``; the runner
 records each robot's online trajectory from ``estimate_of`` and the metrics score each robot.
 
-``PerRobot`` is what runs when an estimator has no joint form (dead reckoning always; the EKF
-and the smoother until theirs): each robot is estimated alone from its own events, with its
+``PerRobot`` is what runs when an estimator has no joint form (dead reckoning always), or when
+the robots are not named before the stream (the smoother's and the EKF's joint forms need them
+named): each robot is estimated alone from its own events, with its
 own gauge and its own copy of the anchors, and robot-to-robot ranges cannot be used (they are
 counted, and the run warns). With one robot it is the estimator itself: every call goes to the
 one copy, so a one-robot stream gives exactly the one-robot figures.
