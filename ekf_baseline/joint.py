@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from rosam.core.estimator import Estimate, EstimatorStats
-from rosam.core.events import Event, RobotRangeEvent
+from rosam.core.events import Event, OdometryEvent, RangeEvent, RobotRangeEvent
 from rosam.core.placement import Placement
 from rosam.core.source import EstimatorContext
 from rosam.core.trajectory import Trajectory
@@ -47,6 +47,12 @@ from .snapshot import AnchorSnapshot
 from .start import Start, StartHold, check_record, contradiction_record, judge_start, start_record
 
 PAIR = "robot-to-robot"  # the calibration's key for ranges between robots: the global pair, if any
+
+
+def _finite(ev: Event) -> bool:
+    if isinstance(ev, OdometryEvent):
+        return all(map(math.isfinite, (ev.dx, ev.dy, ev.dtheta)))
+    return isinstance(ev, RangeEvent) and math.isfinite(ev.range) and ev.range >= 0.0
 
 
 def can_share_frame(context: EstimatorContext, robots: list) -> bool:
@@ -141,7 +147,8 @@ class JointEKF(EKF):
         hold = self._holds[r]
         if isinstance(hold, Placement):
             self._count(r, "events_unplaced")
-            hold.add(event)
+            if _finite(event):  # a NaN in its dead reckoning would place it at NaN
+                hold.add(event)
             if len(self.anchors.index) < MIN_KNOWN_FOR_START or not hold.due():
                 return
             sigma = max(self.range_sigma.sigma, self.cfg.noise.range_sigma)
@@ -150,6 +157,8 @@ class JointEKF(EKF):
                 return
             del self._holds[r]
             pose, cov = placed
+            if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+                return
             part = self._join(r, np.array([pose[0], pose[1], pose[2], 0.0, 0.0]), start_cov(self.cfg.start))
             self._placed_cov(part, cov)
             part.prediction.t_pose = event.t
@@ -171,14 +180,14 @@ class JointEKF(EKF):
     def _placed_cov(self, part: RobotPart, cov: np.ndarray) -> None:
         """A placed robot's covariance. The placement's fit takes the mapped anchors and the
         robot's own dead-reckoned path as exact, so it is over-sure: on sim:multirobot (seeds
-        0-5, 5 robots) its positions were off by up to 3 of its sigmas and its headings by up to
+        0-5, 5 robots) its positions were off by up to 4 of its sigmas and its headings by up to
         11 (0.01 rad claimed, 0.1 rad off). The robot joins knowing no more than the map can
         tell it: its position with the mean mapped anchor's covariance added (a shift of every
         anchor shifts the fix by as much), its heading with at least the sigma it was admitted
         at (start.place_heading_sigma), no cross terms; its ranges then fix its own pose before
         they move the map. (Cross terms to the anchors through the mean, J = [I I ...] / N, as a
         surveyed anchor joins with the robot's, let the new robot's ranges move the map
-        instead: every robot's ATE 2-17 % worse on seeds 0-2.)"""
+        instead: every robot's ATE 5-28 % worse on seeds 0-2, 3 robots.)"""
         kf, a = self.kf, part.at
         anchors = np.mean([kf.P[i:i + 2, i:i + 2] for i in self.anchors.index.values()], axis=0)
         kf.P[a:a + 2, a:a + 2] = cov[:2, :2] + anchors

@@ -105,13 +105,15 @@ def _finite(j, r):
     return est is not None and np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))
 
 
-def test_bad_ranges_between_robots_are_counted_never_fatal():
+def test_bad_input_of_several_robots_is_counted_never_fatal():
     src, events = _events()
     t = events[len(events) // 2].t
     events += [RobotRangeEvent(t, "A", "ghost", 3.0), RobotRangeEvent(t, "ghost", "A", 3.0),
                RobotRangeEvent(t, "A", "A", 0.0), RobotRangeEvent(t, "A", "B", math.nan),
                RobotRangeEvent(t, "A", "B", -1.0), RobotRangeEvent(t, "A", "B", 1e9),
                RobotRangeEvent(t, "A", "B", 4.0, sigma=math.inf), RobotRangeEvent(math.nan, "A", "B", 4.0)]
+    b_odometry = [i for i, e in enumerate(events) if isinstance(e, OdometryEvent) and e.robot == "B"]
+    events[b_odometry[3]] = dataclasses.replace(events[b_odometry[3]], dx=math.nan)  # while B waits to be placed
     events.sort(key=lambda e: (e.t if math.isfinite(e.t) else 0.0))
     j = _run(src, events)
     st = j.stats.extra
