@@ -40,7 +40,7 @@ from .config import EKFConfig
 from .filter import KalmanFilter
 from .models import range_model
 from .range_calibration import RangeCalibrationState
-from .robot import ROBOT, RobotPart  # noqa: F401  (ROBOT: the robot block's size, for callers)
+from .robot import RobotPart
 from .running_sigma import RunningRangeSigma
 from .snapshot import AnchorSnapshot
 from .start import Start, StartHold, check_record, contradiction_record, judge_start, start_record
