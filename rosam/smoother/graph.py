@@ -190,9 +190,17 @@ class WorkBudget:
         return self.left <= 0
 
 
+def elimination_order(graph: gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
+    """The COLAMD order LM would compute for ``graph`` at every start, computed once for
+    solves of graphs of one structure (the same keys in the same factors): the same order,
+    so the same solve, without its cost (a third of an LM call over a whole log of tags,
+    every range sharing one calibration variable)."""
+    return gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+
+
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
                         max_iterations: int = 100, deadline: float | None = None,
-                        budget: WorkBudget | None = None) -> gtsam.Values:
+                        budget: WorkBudget | None = None, order: gtsam.Ordering | None = None) -> gtsam.Values:
     """Batch LM. With ``deadline`` (a time.monotonic() instant) or ``budget`` the iterations
     are driven from here and stop at it, returning the values reached so far: LM never
     increases the error, so an early stop is never worse than ``initial``. (gtsam's optimize()
@@ -201,6 +209,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(LM_RELATIVE_TOL)
     params.setAbsoluteErrorTol(LM_ABSOLUTE_TOL)
+    if order is not None:  # elimination_order(graph)
+        params.setOrdering(order)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     if deadline is None and budget is None:
         return opt.optimize()

@@ -241,13 +241,16 @@ class JointSmoother(Smoother):
         return list(self.track.order) + [r for r in self._holds if r not in self.track.tracks]
 
     def _marginal(self, r, k: int):
-        """Robot ``r``'s newest solved keyframe's marginal (cached until the next update)."""
+        """Robot ``r``'s newest solved keyframe's marginal, computed once that keyframe is
+        solved and kept until ``r`` has a newer one, as a robot alone has it: the updates
+        other robots' keyframes bring between move it only through the shared anchors, and a
+        marginal costs a window's worth of work (the pose itself is read after every update)."""
         w = self.window
         if w.isam is None or k >= w.n_solved:
             return None
         n = self.stats.extra["updates"]
         hit = self._marg.get(r)
-        if hit is not None and hit[0] == k and hit[1] == n:
+        if hit is not None and hit[0] == k:
             return hit[2]
         try:
             cov = w.isam.marginalCovariance(X(k))

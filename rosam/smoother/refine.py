@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, full_graph, levenberg_marquardt,
-                    motion_graph, poses_at)
+from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, elimination_order, full_graph,
+                    levenberg_marquardt, motion_graph, poses_at)
 
 
 @dataclass
@@ -135,6 +135,7 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
     last_cost = math.inf
     hold_off = 0
     relinearised = isinstance(base_graph, NativeMotion)
+    order = None
     for n_outer in range(1, max_outer + 1):
         graph = base_graph(values) if relinearised else gtsam.NonlinearFactorGraph(base_graph)
         s = calib[R.calib, 0]
@@ -153,7 +154,9 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
             graph.add(gtsam.RangeFactorWithTransformBias2D(
                 int(R.pose_key[i]), int(R.anchor_key[i]), bias_key(int(R.calib[i])), float(zc[i]),
                 noise(float(sc[i])), gtsam.Pose2(float(R.offset[i, 0]), float(R.offset[i, 1]), 0.0)))
-        values = levenberg_marquardt(graph, v, max_iterations, deadline, budget)
+        if order is None:  # every solve of the alternation has the same structure
+            order = elimination_order(graph)
+        values = levenberg_marquardt(graph, v, max_iterations, deadline, budget, order)
         for m in range(M):
             calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
         # The joint cost at this solve (the native graph is exactly it for this scale, but

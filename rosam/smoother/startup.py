@@ -25,7 +25,7 @@ from rosam.core.multilateration import straightness
 from rosam.core.trilateration import StartFinder
 
 from . import factors as F
-from .graph import L, WorkBudget, adopt, full_graph, levenberg_marquardt
+from .graph import L, WorkBudget, adopt, elimination_order, full_graph, levenberg_marquardt
 from .window import SOLVER_ERRORS
 
 
@@ -241,7 +241,8 @@ class Startup:
         wins; no ground truth involved."""
         iters = self.cfg.refine.max_iterations
         budget = WorkBudget(self.scfg.max_batch_linearisations)  # one process() call must not stall
-        best = levenberg_marquardt(graph, values, iters, budget=budget)
+        order = elimination_order(graph)  # one graph, several starts
+        best = levenberg_marquardt(graph, values, iters, budget=budget, order=order)
         best_cost = graph.error(best)
         an = self.anchors
         unknown = [a for a in an.index if a not in an.known]
@@ -264,7 +265,7 @@ class Startup:
                 for ck in an.calib:
                     v.update(ck, np.array([1.0, b0]))
                 try:
-                    res = levenberg_marquardt(graph, v, iters, budget=budget)
+                    res = levenberg_marquardt(graph, v, iters, budget=budget, order=order)
                 except SOLVER_ERRORS as e:
                     self.errors(e, solver=True)
                     continue
