@@ -200,7 +200,7 @@ class Window:
             self.solver_update(batch["graph"], batch["values"], stamps)
             if release:
                 self.hold.release(t_now - self.track.kf_t[0])
-            self._read() if full else self._read_latest(lo)
+            self._read() if full else self._read_latest(lo, n_before)
             self._good_ranges = self.n_ranges
         except SOLVER_ERRORS as e:
             self.errors(e, solver=True)
@@ -281,17 +281,20 @@ class Window:
             i += 1
         return i
 
-    def _read_latest(self, lo: int) -> None:
+    def _read_latest(self, lo: int, solved_before: int = 0) -> None:
         """The incremental read after an update: the newest pose, the anchors and the
         calibration (one variable each; the whole window is read every cov_every updates,
-        before a re-check and at the end). ``lo``: the oldest keyframe the update kept."""
+        before a re-check and at the end). ``lo``: the oldest keyframe the update kept.
+        Several robots: each other robot's newest keyframe too when this update solved it
+        (at or above ``solved_before``); one solved before moves in later updates only
+        through what it shares, and is read with the whole window, as a robot alone is."""
         isam, tr, an, n = self.isam, self.track, self.anchors, len(self.track)
         self.lo = lo
         self._pop_records()
         p = isam.calculateEstimatePose2(X(n - 1))
         pose = (p.x(), p.y(), p.theta())
         for k in tr.other_newest():  # several robots: each one's newest too
-            if lo <= k < self.n_solved:
+            if max(lo, solved_before) <= k < self.n_solved:
                 q = isam.calculateEstimatePose2(X(k))
                 if math.isfinite(q.x() + q.y() + q.theta()):
                     tr.kf_pose[k] = (q.x(), q.y(), q.theta())
