@@ -113,7 +113,7 @@ def test_tags_named_up_front_run_the_joint_form_and_leave_the_others_out():
     bank = EstimatorBank(["rosam", "ekf"], load_config(), Problems(), out=io.StringIO())
     _start(bank, dec)
     assert type(bank.estimators["rosam"]).__name__ == "JointSmoother"  # one window over both tags
-    assert type(bank.estimators["ekf"]).__name__ == "PerRobot"  # no joint form: a copy per tag
+    assert type(bank.estimators["ekf"]).__name__ == "JointEKF"  # one state over both tags
     other, _, _ = _stream(LiveConfig(tags=["1", "5"]), odometry=False)
     assert other.tags.others == {"0": 160} and other.tags.lead == "1"
 

@@ -351,17 +351,17 @@ def motion_graph(track, log: Log, anchors, native: gtsam.Values | None = None,
     their stand-ins' starts put in these values when missing; the constant-velocity factors
     linearised at these values (``linearised``), exact there, so a batch that re-makes them
     at each new estimate until they agree with the exact cost (refine.py) ends at the exact
-    optimum. ``linear`` gets (exact factor, keys, linearised factor) of each of those."""
+    optimum. ``linear`` gets (record, exact factor, keys, its index in the graph) of each of
+    those."""
     g = gtsam.NonlinearFactorGraph()
     g.add(F.pose_prior(X(0), track.start, track.start_cov))
     for rec in log.betweens:
         f = between(rec)
         if native is not None and rec.cv is not None and rec.i != rec.j:
             keys = (X(rec.cv[0]), X(rec.i), X(rec.j))
-            lin = linearised(f, keys, native)
             if linear is not None:
-                linear.append((f, keys, lin))
-            f = lin
+                linear.append((rec, f, keys, g.size()))
+            f = linearised(f, keys, native)
         g.add(f)
     for a, (xy, cov) in anchors.prior.items():
         g.add(F.anchor_prior(L(anchors.index[a]), xy, cov))

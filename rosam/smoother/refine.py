@@ -26,7 +26,7 @@ import gtsam
 import numpy as np
 
 from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, elimination_order, full_graph,
-                    levenberg_marquardt, motion_graph, poses_at)
+                    levenberg_marquardt, linearised, motion_graph)
 
 
 @dataclass
@@ -92,19 +92,50 @@ def bias_key(m: int) -> int:
 
 class NativeMotion:
     """The motion part of the batch without a Python factor (graph.motion_graph's
-    ``native``), re-made at each new estimate; ``gap`` says how far its linearised
-    constant-velocity factors are from their exact cost there (cost units: chi-square / 2)."""
+    ``native``), its constant-velocity factors linearised at the estimate. ``graph(values)``
+    re-linearises those whose linear model has drifted from their exact cost at ``values``
+    by more than their share of LM's own tolerance; ``gap`` is how far they all are from it
+    (cost units: chi-square / 2), so a solve that ends with a gap under the tolerance ends at
+    the exact cost's optimum. The exact cost is evaluated in numpy, not by the Python
+    factors (constant_velocity_factor's error, written out for arrays)."""
 
     def __init__(self, track, log, anchors):
         self.track, self.log, self.anchors = track, log, anchors
+        self._graph: gtsam.NonlinearFactorGraph | None = None
         self._linear: list = []
+        self._gaps = np.zeros(0)
 
     def __call__(self, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-        self._linear = []
-        return motion_graph(self.track, self.log, self.anchors, native=values, linear=self._linear)
+        if self._graph is None:
+            self._graph = motion_graph(self.track, self.log, self.anchors, native=values, linear=self._linear)
+            cv = np.array([rec.cv for rec, _, _, _ in self._linear], dtype=float).reshape(-1, 5)
+            self._h = cv[:, 0].astype(np.int64)
+            self._i = np.array([rec.i for rec, _, _, _ in self._linear], dtype=np.int64)
+            self._j = np.array([rec.j for rec, _, _, _ in self._linear], dtype=np.int64)
+            self._a0, self._a2, self._sv, self._sth = 1.0 / cv[:, 1], 1.0 / cv[:, 2], cv[:, 3], cv[:, 4]
+            return gtsam.NonlinearFactorGraph(self._graph)
+        if len(self._linear):
+            gaps = self._factor_gaps(values)
+            share = (LM_RELATIVE_TOL * max(self._graph.error(values), 0.0) + LM_ABSOLUTE_TOL) / len(self._linear)
+            for n in np.flatnonzero(np.abs(gaps) > share):
+                _, f, keys, idx = self._linear[n]
+                self._graph.replace(int(idx), linearised(f, keys, values))
+        return gtsam.NonlinearFactorGraph(self._graph)
+
+    def _exact(self, values: gtsam.Values) -> np.ndarray:
+        P = gtsam.utilities.extractPose2(values)  # X keys first, by index ('x' < 'y')
+        ph, pi, pj = P[self._h], P[self._i], P[self._j]
+        e = self._a2[:, None] * (pj[:, :2] - pi[:, :2]) - self._a0[:, None] * (pi[:, :2] - ph[:, :2])
+        eth = (pj[:, 2] - pi[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        return 0.5 * (np.sum(e * e, axis=1) / self._sv ** 2 + (eth / self._sth) ** 2)
+
+    def _factor_gaps(self, values: gtsam.Values) -> np.ndarray:
+        lin = np.fromiter((self._graph.at(int(idx)).error(values) for _, _, _, idx in self._linear),
+                          dtype=float, count=len(self._linear))
+        return self._exact(values) - lin
 
     def gap(self, values: gtsam.Values) -> float:
-        return float(sum(f.error(poses_at(keys, values)) - lin.error(values) for f, keys, lin in self._linear))
+        return float(np.sum(self._factor_gaps(values))) if len(self._linear) else 0.0
 
 
 def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
