@@ -181,10 +181,12 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
                 v.insert(key, float(calib[m, 1] / calib[m, 0]))
             graph.add(gtsam.PriorFactorDouble(key, float(prior_mean[1] / calib[m, 0]),
                                               gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(prior_cov[1, 1]) / calib[m, 0]))))
-        for i in range(len(R.z)):
-            graph.add(gtsam.RangeFactorWithTransformBias2D(
-                int(R.pose_key[i]), int(R.anchor_key[i]), bias_key(int(R.calib[i])), float(zc[i]),
-                noise(float(sc[i])), gtsam.Pose2(float(R.offset[i, 0]), float(R.offset[i, 1]), 0.0)))
+        if order is None:  # what every solve shares, made once (a whole log's worth of ranges)
+            ends = list(zip(R.pose_key.tolist(), R.anchor_key.tolist(), [bias_key(c) for c in R.calib.tolist()],
+                            [gtsam.Pose2(x, y, 0.0) for x, y in R.offset.tolist()]))
+        add, factor = graph.add, gtsam.RangeFactorWithTransformBias2D
+        for (pk, ak, bk, off), z, sg in zip(ends, zc.tolist(), sc.tolist()):
+            add(factor(pk, ak, bk, z, noise(sg), off))
         if order is None:  # every solve of the alternation has the same structure
             order = elimination_order(graph)
         values = levenberg_marquardt(graph, v, max_iterations, deadline, budget, order)
