@@ -150,6 +150,9 @@ def test_the_smoother_estimates_robots_jointly_and_each_no_worse_than_alone():
         per.append(mine["ate_final_m"])
     assert m["ate_final_m"] <= 1.2 * np.mean(per)
     assert len(run.robots["B"].final) > 0 and len(run.robots["B"].refined) > 0
+    # each robot's final trajectory is the one before the refine, as one robot's is
+    np.testing.assert_array_equal(run.robots[run.lead].final.poses, run.final.poses)
+    assert not np.array_equal(run.robots["B"].final.poses, run.robots["B"].refined.poses)
 
 
 def test_robot_ranges_before_a_robot_is_in_the_window_are_counted_not_fatal():

@@ -92,9 +92,9 @@ def bias_key(m: int) -> int:
 
 class NativeMotion:
     """The motion part of the batch without a Python factor (graph.motion_graph's
-    ``native``), its constant-velocity factors linearised at the estimate. ``graph(values)``
-    re-linearises those whose linear model has drifted from their exact cost at ``values``
-    by more than their share of LM's own tolerance; ``gap`` is how far they all are from it
+    ``native``), its constant-velocity factors linearised at the estimate. Called with new
+    values, it re-linearises those whose linear model has drifted from their exact cost there
+    by more than their share of LM's own tolerance on that cost; ``gap`` is how far they all are from it
     (cost units: chi-square / 2), so a solve that ends with a gap under the tolerance ends at
     the exact cost's optimum. The exact cost is evaluated in numpy, not by the Python
     factors (constant_velocity_factor's error, written out for arrays)."""
@@ -115,8 +115,9 @@ class NativeMotion:
             self._a0, self._a2, self._sv, self._sth = 1.0 / cv[:, 1], 1.0 / cv[:, 2], cv[:, 3], cv[:, 4]
             return gtsam.NonlinearFactorGraph(self._graph)
         if len(self._linear):
-            gaps = self._factor_gaps(values)
-            share = (LM_RELATIVE_TOL * max(self._graph.error(values), 0.0) + LM_ABSOLUTE_TOL) / len(self._linear)
+            exact = self._exact(values)
+            gaps = exact - self._linear_costs(values)
+            share = (LM_RELATIVE_TOL * float(np.sum(exact)) + LM_ABSOLUTE_TOL) / len(self._linear)
             for n in np.flatnonzero(np.abs(gaps) > share):
                 _, f, keys, idx = self._linear[n]
                 self._graph.replace(int(idx), linearised(f, keys, values))
@@ -129,13 +130,12 @@ class NativeMotion:
         eth = (pj[:, 2] - pi[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
         return 0.5 * (np.sum(e * e, axis=1) / self._sv ** 2 + (eth / self._sth) ** 2)
 
-    def _factor_gaps(self, values: gtsam.Values) -> np.ndarray:
-        lin = np.fromiter((self._graph.at(int(idx)).error(values) for _, _, _, idx in self._linear),
-                          dtype=float, count=len(self._linear))
-        return self._exact(values) - lin
+    def _linear_costs(self, values: gtsam.Values) -> np.ndarray:
+        return np.fromiter((self._graph.at(int(idx)).error(values) for _, _, _, idx in self._linear),
+                           dtype=float, count=len(self._linear))
 
     def gap(self, values: gtsam.Values) -> float:
-        return float(np.sum(self._factor_gaps(values))) if len(self._linear) else 0.0
+        return float(np.sum(self._exact(values) - self._linear_costs(values))) if len(self._linear) else 0.0
 
 
 def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
