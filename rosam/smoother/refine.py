@@ -103,7 +103,6 @@ class NativeMotion:
         self.track, self.log, self.anchors = track, log, anchors
         self._graph: gtsam.NonlinearFactorGraph | None = None
         self._linear: list = []
-        self._gaps = np.zeros(0)
 
     def __call__(self, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
         if self._graph is None:
@@ -131,7 +130,10 @@ class NativeMotion:
         return 0.5 * (np.sum(e * e, axis=1) / self._sv ** 2 + (eth / self._sth) ** 2)
 
     def _linear_costs(self, values: gtsam.Values) -> np.ndarray:
-        return np.fromiter((self._graph.at(int(idx)).error(values) for _, _, _, idx in self._linear),
+        g = self._graph
+        if g is None:  # not made yet: nothing linearised
+            return np.zeros(0)
+        return np.fromiter((g.at(int(idx)).error(values) for _, _, _, idx in self._linear),
                            dtype=float, count=len(self._linear))
 
     def gap(self, values: gtsam.Values) -> float:
