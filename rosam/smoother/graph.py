@@ -104,8 +104,8 @@ _TIE = 1e-3
 
 def robot_range_native(rec: RobotRangeRecord, n: int, kf_pose: np.ndarray, values: gtsam.Values) -> list:
     """The range between two robots as native factors, for batches over the whole log: a
-    Python CustomFactor is handed a copy of every value of the graph at each call, so over a
-    whole log its cost grows with the log squared. Robot b's sensor becomes a pose of its own,
+    Python CustomFactor costs a callback per factor per linearisation, and inside a solver
+    without a Python view of its values (window.Window._make) a copy of every value too. Robot b's sensor becomes a pose of its own,
     Y(n) = X(kb) (+) offset_b, held there by a stiff between factor; the range is gtsam's
     RangeFactorWithTransformPose2 from robot a's sensor to it. The same cost as
     ``robot_range`` up to the tie (see _TIE); ``values`` gets Y(n)'s start."""
@@ -324,8 +324,8 @@ class RangeFactors:
 
 
 def poses_at(keys, values: gtsam.Values) -> gtsam.Values:
-    """The few poses a factor reads: a Python factor is handed a copy of the values it is
-    evaluated on, so it is evaluated on these alone."""
+    """The few poses a factor reads, as values of their own: a linear factor keeps a copy of
+    the values it is given as its linearisation point, which must not be the whole log's."""
     at = gtsam.Values()
     for k in keys:
         at.insert(k, values.atPose2(k))
@@ -345,9 +345,7 @@ def motion_graph(track, log: Log, anchors, native: gtsam.Values | None = None,
     """The gauge prior, every odometry factor, the known anchors' priors and the ranges
     between robots: the part of the whole-log graph without a range to an anchor in it.
 
-    ``native``: no Python factor, for batches over the whole log (a Python CustomFactor is
-    handed a copy of every value of the graph at each call, so over a whole log its cost grows
-    with the log squared): the ranges between robots as native factors (robot_range_native),
+    ``native``: no Python factor, for batches over the whole log (see robot_range_native): the ranges between robots as native factors (robot_range_native),
     their stand-ins' starts put in these values when missing; the constant-velocity factors
     linearised at these values (``linearised``), exact there, so a batch that re-makes them
     at each new estimate until they agree with the exact cost (refine.py) ends at the exact
