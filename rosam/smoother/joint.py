@@ -63,7 +63,7 @@ class JointSmoother(Smoother):
         self._holds: dict = {}  # robot -> StartHold, or None when it cannot be placed
         self._joined: set = set()
         self._robot_stats: dict = {}
-        self._marg: dict = {}  # robot -> (keyframe, updates, covariance)
+        self._marg: dict = {}  # robot -> (keyframe, covariance)
         self._refined = False
         self._t_solved: float | None = None  # the newest keyframe's time at the last update
 
@@ -248,17 +248,16 @@ class JointSmoother(Smoother):
         w = self.window
         if w.isam is None or k >= w.n_solved:
             return None
-        n = self.stats.extra["updates"]
         hit = self._marg.get(r)
         if hit is not None and hit[0] == k:
-            return hit[2]
+            return hit[1]
         try:
             cov = w.isam.marginalCovariance(X(k))
         except SOLVER_ERRORS as e:
             self._error(e, solver=True)
             return None
         cov = cov if np.all(np.isfinite(cov)) else None
-        self._marg[r] = (k, n, cov)
+        self._marg[r] = (k, cov)
         return cov
 
     def estimate_of(self, r) -> Estimate | None:

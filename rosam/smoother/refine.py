@@ -103,6 +103,7 @@ class NativeMotion:
         self.track, self.log, self.anchors = track, log, anchors
         self._graph: gtsam.NonlinearFactorGraph | None = None
         self._linear: list = []
+        self._gaps: tuple | None = None  # (values, exact costs, gaps) of the last gap() asked
 
     def __call__(self, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
         if self._graph is None:
@@ -114,12 +115,12 @@ class NativeMotion:
             self._a0, self._a2, self._sv, self._sth = 1.0 / cv[:, 1], 1.0 / cv[:, 2], cv[:, 3], cv[:, 4]
             return gtsam.NonlinearFactorGraph(self._graph)
         if len(self._linear):
-            exact = self._exact(values)
-            gaps = exact - self._linear_costs(values)
+            exact, gaps = self._factor_gaps(values)
             share = (LM_RELATIVE_TOL * float(np.sum(exact)) + LM_ABSOLUTE_TOL) / len(self._linear)
             for n in np.flatnonzero(np.abs(gaps) > share):
                 _, f, keys, idx = self._linear[n]
                 self._graph.replace(int(idx), linearised(f, keys, values))
+            self._gaps = None  # re-made factors have other gaps
         return gtsam.NonlinearFactorGraph(self._graph)
 
     def _exact(self, values: gtsam.Values) -> np.ndarray:
@@ -136,8 +137,18 @@ class NativeMotion:
         return np.fromiter((g.at(int(idx)).error(values) for _, _, _, idx in self._linear),
                            dtype=float, count=len(self._linear))
 
+    def _factor_gaps(self, values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
+        """Each factor's exact cost and its gap at ``values``; those of the values ``gap`` was
+        last asked about are kept, since the alternation's next solve starts from them."""
+        if self._gaps is not None and self._gaps[0] is values:
+            return self._gaps[1], self._gaps[2]
+        exact = self._exact(values)
+        gaps = exact - self._linear_costs(values)
+        self._gaps = (values, exact, gaps)
+        return exact, gaps
+
     def gap(self, values: gtsam.Values) -> float:
-        return float(np.sum(self._exact(values) - self._linear_costs(values))) if len(self._linear) else 0.0
+        return float(np.sum(self._factor_gaps(values)[1])) if len(self._linear) else 0.0
 
 
 def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
@@ -169,6 +180,9 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
     hold_off = 0
     relinearised = isinstance(base_graph, NativeMotion)
     order = None
+    # each range's keys and sensor offset: the same in every solve (a whole log's worth)
+    ends = list(zip(R.pose_key.tolist(), R.anchor_key.tolist(), [bias_key(c) for c in R.calib.tolist()],
+                    [gtsam.Pose2(x, y, 0.0) for x, y in R.offset.tolist()]))
     for n_outer in range(1, max_outer + 1):
         graph = base_graph(values) if relinearised else gtsam.NonlinearFactorGraph(base_graph)
         s = calib[R.calib, 0]
@@ -183,9 +197,6 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
                 v.insert(key, float(calib[m, 1] / calib[m, 0]))
             graph.add(gtsam.PriorFactorDouble(key, float(prior_mean[1] / calib[m, 0]),
                                               gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(prior_cov[1, 1]) / calib[m, 0]))))
-        if order is None:  # what every solve shares, made once (a whole log's worth of ranges)
-            ends = list(zip(R.pose_key.tolist(), R.anchor_key.tolist(), [bias_key(c) for c in R.calib.tolist()],
-                            [gtsam.Pose2(x, y, 0.0) for x, y in R.offset.tolist()]))
         add, factor = graph.add, gtsam.RangeFactorWithTransformBias2D
         for (pk, ak, bk, off), z, sg in zip(ends, zc.tolist(), sc.tolist()):
             add(factor(pk, ak, bk, z, noise(sg), off))

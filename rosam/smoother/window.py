@@ -281,7 +281,7 @@ class Window:
             i += 1
         return i
 
-    def _read_latest(self, lo: int, solved_before: int = 0) -> None:
+    def _read_latest(self, lo: int, solved_before: int) -> None:
         """The incremental read after an update: the newest pose, the anchors and the
         calibration (one variable each; the whole window is read every cov_every updates,
         before a re-check and at the end). ``lo``: the oldest keyframe the update kept.
