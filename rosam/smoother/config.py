@@ -164,8 +164,9 @@ class StartupConfig:
                                           "wrong basin; released once the path bends; 0: never held")
     calib_hold_sigma: float = knob(1e-3, **_POS, why="sigma of the hold")
     max_batch_linearisations: int = knob(50000, lo=1, hi=10 ** 9, why="work budget of the "
-                                         "start-up batch and its restarts, in factor "
-                                         "linearisations (LM iterations x factors; best so far "
+                                         "start-up batch and its restarts, in linearisations "
+                                         "of a Python factor (LM iterations x factors, a native "
+                                         "one counted at its cost, 1/16; best so far "
                                          "kept): with many anchors one process() call stalled "
                                          "for seconds; a budget of work, not of wall time, gives "
                                          "every machine the same result")
@@ -255,8 +256,10 @@ class RefineConfig:
                               "only: a live one keeps none, so memory stays flat)")
     method: str = knob("alternating", choices=("alternating", "custom"), why="alternating: "
                        "native range factors on corrected ranges alternated with a closed-form "
-                       "calibration (the same cost, much faster); custom: one joint solve with "
-                       "the calibrated Python factor, to check it against")
+                       "calibration, the scale stepped along its profile (the same cost, much "
+                       "faster); the start-up batch too, finished by the joint model where the "
+                       "alternation has not converged; custom: one joint solve with the "
+                       "calibrated Python factor, to check it against")
     max_outer: int = knob(12, lo=1, hi=1000, why="alternations")
     max_iterations: int = knob(100, lo=1, hi=100000, why="LM iterations per solve (also the "
                                "start-up batch)")

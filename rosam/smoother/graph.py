@@ -179,15 +179,29 @@ class WorkBudget:
     cost that stops at the same point on any machine, where a wall-time deadline stops a slow
     or busy machine earlier and so gives it another result."""
 
-    def __init__(self, linearisations: float):
+    def __init__(self, linearisations: float, weight: float = 1.0, of: "WorkBudget | None" = None):
         self.left = float(linearisations)
+        self._weight, self._of = weight, of
 
     def spend(self, n: int) -> None:
-        self.left -= n
+        if self._of is not None:
+            self._of.spend(n * self._weight)
+        else:
+            self.left -= n
 
     @property
     def spent(self) -> bool:
-        return self.left <= 0
+        return self._of.spent if self._of is not None else self.left <= 0
+
+    def native(self) -> "WorkBudget":
+        """This budget, counted in Python-factor linearisations, spent by a solve of native
+        factors: each costs NATIVE_COST of one."""
+        return WorkBudget(0.0, NATIVE_COST, self)
+
+
+# A native factor's linearisation against a Python CustomFactor's (about 0.84 against 13.5 us,
+# gtsam 4.3 on x86-64): how a budget in Python-factor linearisations counts native ones.
+NATIVE_COST = 1.0 / 16.0
 
 
 def elimination_order(graph: gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
@@ -261,10 +275,10 @@ def adopt(values: gtsam.Values, lo: int, hi: int, track, anchors) -> bool:
     n_c = 0
     for ck, c in anchors.calib.items():
         n_c += values.exists(ck)
-        if values.exists(B(ck)):  # the window's native ranges: the scale is held outside
-            calib[ck] = np.array([c[0], values.atDouble(B(ck)) * c[0]])
-        elif values.exists(ck):
+        if values.exists(ck):  # a batch's (s, b) (an alternation's also holds its b / s keys)
             calib[ck] = np.asarray(values.atVector(ck), dtype=float)
+        elif values.exists(B(ck)):  # the window's native ranges: the scale is held outside
+            calib[ck] = np.array([c[0], values.atDouble(B(ck)) * c[0]])
     J = len(anchors.index)
     if J > 16:  # one call (it scans every value): the C calibrations (c < l), then l0, l1, ...
         A = gtsam.utilities.extractPoint2(values)[n_c:]

@@ -25,70 +25,10 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, elimination_order, full_graph,
-                    levenberg_marquardt, linearised, motion_graph)
-
-
-@dataclass
-class RangeArrays:
-    """The log's range factors as arrays (one row per range)."""
-
-    k: np.ndarray  # (N,) keyframe index
-    offset: np.ndarray  # (N, 2) sensor offset in the keyframe's frame
-    z: np.ndarray  # (N,)
-    sigma: np.ndarray  # (N,)
-    pose_key: np.ndarray  # (N,) gtsam keys
-    anchor_key: np.ndarray  # (N,)
-    anchor: np.ndarray  # (N,) anchor index (row of the anchors array)
-    calib: np.ndarray  # (N,) index into the calibration list
-
-
-def robust_weights(r: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """IRLS weights w(r) = rho'(r) / r of the kernels gtsam's mEstimators implement."""
-    a = np.abs(r)
-    kernel = kernel.lower()
-    if kernel == "huber":
-        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-    if kernel == "cauchy":
-        return 1.0 / (1.0 + (r / k) ** 2)
-    if kernel == "tukey":
-        return np.where(a <= k, (1.0 - (r / k) ** 2) ** 2, 0.0)
-    return np.ones_like(r)
-
-
-def distances(R: RangeArrays, poses: np.ndarray, anchors: np.ndarray) -> np.ndarray:
-    """Sensor-anchor distance of every range (poses (K, 3), anchors (J, 2))."""
-    p = poses[R.k]
-    a = anchors[R.anchor]
-    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-    sx = p[:, 0] + c * R.offset[:, 0] - s * R.offset[:, 1]
-    sy = p[:, 1] + s * R.offset[:, 0] + c * R.offset[:, 1]
-    return np.hypot(sx - a[:, 0], sy - a[:, 1])
-
-
-def calibration_step(d, z, sigma, calib, kernel, k, prior_mean, prior_cov, current):
-    """Weighted least squares for each calibration (s, b) given distances. Returns the new
-    (M, 2) calibration and each one's (2, 2) covariance (conditional on the geometry)."""
-    out, covs = current.copy(), []
-    P_inv = np.linalg.inv(prior_cov)
-    for m in range(len(current)):
-        sel = calib == m
-        s0, b0 = current[m]
-        w = robust_weights((s0 * d[sel] + b0 - z[sel]) / sigma[sel], kernel, k) / sigma[sel] ** 2
-        A = np.column_stack([d[sel], np.ones(int(sel.sum()))])
-        H = A.T @ (A * w[:, None]) + P_inv
-        g = A.T @ (w * z[sel]) + P_inv @ prior_mean
-        try:
-            out[m] = np.linalg.solve(H, g)
-            covs.append(np.linalg.inv(H))
-        except np.linalg.LinAlgError:
-            covs.append(prior_cov.copy())
-    return out, covs
-
-
-def bias_key(m: int) -> int:
-    return (ord("b") << 56) | m
-
+from .alternation import (RangeArrays, _out_of_budget, alternating_refine, bias_key, calibration_step,  # noqa: F401
+                          distances, profile_gradient, range_arrays, robust_weights)
+from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, full_graph, levenberg_marquardt,
+                    linearised, motion_graph)
 
 class NativeMotion:
     """The motion part of the batch without a Python factor (graph.motion_graph's
@@ -151,104 +91,6 @@ class NativeMotion:
         return float(np.sum(self._factor_gaps(values)[1])) if len(self._linear) else 0.0
 
 
-def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
-                       calib: np.ndarray, read_state, noise, kernel: str, k: float,
-                       prior_mean: np.ndarray, prior_cov: np.ndarray, calibrate: bool = True,
-                       max_outer: int = 8, max_iterations: int = 100, tol: float = 1e-5,
-                       deadline: float | None = None, budget: WorkBudget | None = None):
-    """Solve the batch by alternation. ``base_graph``: every factor but the ranges (no
-    calibration variables), or a NativeMotion, which makes it at each solve's start values
-    (the alternation then also goes on until its linearised factors agree with their exact
-    cost to LM's own relative tolerance); ``values``: poses and anchors; ``read_state(values)`` -> (poses
-    (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
-
-    The offset is strongly coupled to the anchors (a longer range or a farther anchor), so it
-    stays in the native solve: ranges divided by the scale, z / s = d + b / s, with gtsam's
-    RangeFactorWithTransformBias2D and b / s a variable; only the scale is held per solve
-    (odometry fixes the metric scale, so it couples weakly), and (s, b) are then re-fitted
-    jointly in closed form. Returns (values (with the bias keys), graph of the last solve,
-    calibration (M, 2), calibration covariances, outer iterations). ``budget`` (work, shared
-    by every solve of the alternation) or ``deadline`` (time.monotonic()) stops the
-    alternation and the LM inside it when reached."""
-    covs = [prior_cov.copy() for _ in range(len(calib))]
-    graph = base_graph
-    n_outer = 0
-    M = len(calib)
-    hist: list[np.ndarray] = []  # calibration iterates since the last extrapolation
-    fallback = None  # (values, calib) to return to when an extrapolation did not pay
-    last_cost = math.inf
-    hold_off = 0
-    relinearised = isinstance(base_graph, NativeMotion)
-    order = None
-    # each range's keys and sensor offset: the same in every solve (a whole log's worth)
-    ends = list(zip(R.pose_key.tolist(), R.anchor_key.tolist(), [bias_key(c) for c in R.calib.tolist()],
-                    [gtsam.Pose2(x, y, 0.0) for x, y in R.offset.tolist()]))
-    for n_outer in range(1, max_outer + 1):
-        graph = base_graph(values) if relinearised else gtsam.NonlinearFactorGraph(base_graph)
-        s = calib[R.calib, 0]
-        zc = R.z / s
-        sc = R.sigma / np.abs(s)
-        v = gtsam.Values(values)
-        for m in range(M):
-            key = bias_key(m)
-            if v.exists(key):
-                v.update(key, float(calib[m, 1] / calib[m, 0]))
-            else:
-                v.insert(key, float(calib[m, 1] / calib[m, 0]))
-            graph.add(gtsam.PriorFactorDouble(key, float(prior_mean[1] / calib[m, 0]),
-                                              gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(prior_cov[1, 1]) / calib[m, 0]))))
-        add, factor = graph.add, gtsam.RangeFactorWithTransformBias2D
-        for (pk, ak, bk, off), z, sg in zip(ends, zc.tolist(), sc.tolist()):
-            add(factor(pk, ak, bk, z, noise(sg), off))
-        if order is None:  # every solve of the alternation has the same structure
-            order = elimination_order(graph)
-        values = levenberg_marquardt(graph, v, max_iterations, deadline, budget, order)
-        for m in range(M):
-            calib[m, 1] = values.atDouble(bias_key(m)) * calib[m, 0]
-        # The joint cost at this solve (the native graph is exactly it for this scale, but
-        # for the scale prior and the linearised factors' gap).
-        gap = base_graph.gap(values) if relinearised else 0.0
-        cost = graph.error(values) + gap + float(np.sum(0.5 * (calib[:, 0] - prior_mean[0]) ** 2 / prior_cov[0, 0]))
-        settled = abs(gap) <= LM_RELATIVE_TOL * cost + LM_ABSOLUTE_TOL
-        if not calibrate:
-            if settled or _out_of_budget(deadline, budget):
-                break
-            continue
-        if fallback is not None:
-            if not cost < last_cost:  # the extrapolated scale did not pay: back, go on plainly
-                values, calib = fallback
-                calib = calib.copy()
-                hist, hold_off = [calib.copy()], 3
-                fallback = None
-                continue
-            fallback = None
-        last_cost = cost
-        poses, anchors = read_state(values)
-        d = distances(R, poses, anchors)
-        new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
-        change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
-        calib = new
-        if (change < tol and settled) or _out_of_budget(deadline, budget):
-            break
-        # Block coordinate descent creeps along the scale-geometry valley (the step shrinks
-        # by a nearly constant ratio, ~0.95 per outer iteration on a noisy sim): extrapolate
-        # the geometric series (Aitken) and keep it only if the next solve's cost is lower.
-        hist.append(new.copy())
-        hold_off -= 1
-        if len(hist) >= 3 and hold_off <= 0 and n_outer < max_outer - 1:
-            d1, d2 = (hist[-2] - hist[-3]).ravel(), (hist[-1] - hist[-2]).ravel()
-            n1, n2 = float(np.linalg.norm(d1)), float(np.linalg.norm(d2))
-            if n1 > 0 and n2 > 0:
-                ratio = float(d2 @ d1) / (n1 * n1)
-                if 0.0 < ratio < 1.0 and float(d2 @ d1) / (n1 * n2) > 0.9:
-                    jump = new + min(ratio / (1.0 - ratio), 30.0) * (hist[-1] - hist[-2])
-                    if np.all(np.isfinite(jump)) and np.all(jump[:, 0] > 0):
-                        fallback = (gtsam.Values(values), new.copy())
-                        calib = jump
-                        hist = []
-    return values, graph, calib, covs, n_outer
-
-
 # ---------------------------------------------------------------------------------------------
 # the whole-log batch on the smoother's parts
 
@@ -279,10 +121,6 @@ def refine_log(cfg, track, log, anchors, ranges, hold, stats, solver_errors, on_
         return
     _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, ranges.noise, full, before,
                  deadline, budget)
-
-
-def _out_of_budget(deadline: float | None, budget: WorkBudget | None) -> bool:
-    return (budget is not None and budget.spent) or (deadline is not None and time.monotonic() >= deadline)
 
 
 def _budget_stats(stats, cfg, budget: WorkBudget, deadline: float | None) -> None:
@@ -319,30 +157,19 @@ def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, moti
     return False
 
 
-def range_arrays(recs, anchors, cindex) -> RangeArrays:
-    n = len(recs)
-    idx = anchors.index
-    return RangeArrays(
-        k=np.fromiter((r.k for r in recs), dtype=np.int64, count=n),
-        offset=np.array([r.offset for r in recs], dtype=float).reshape(-1, 2),
-        z=np.fromiter((r.z for r in recs), dtype=float, count=n),
-        sigma=np.fromiter((r.sigma for r in recs), dtype=float, count=n),
-        pose_key=np.fromiter((X(r.k) for r in recs), dtype=np.int64, count=n),
-        anchor_key=np.fromiter((L(idx[r.anchor]) for r in recs), dtype=np.int64, count=n),
-        anchor=np.fromiter((idx[r.anchor] for r in recs), dtype=np.int64, count=n),
-        calib=np.fromiter((cindex[anchors.key(r.anchor)] for r in recs), dtype=np.int64, count=n))
-
-
-def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, noise, full, before, deadline,
-                 budget) -> None:
+def solve_by_alternation(cfg, track, log, anchors, hold, noise, start: gtsam.Values, deadline, budget):
+    """The log's batch by alternation from ``start`` (its keyframes, anchors and calibration
+    C keys): (values with the C keys, graph of the last solve, calibration covariances, outer
+    iterations), or None when the calibration left its domain. The start-up batch's solve
+    too: no Python factor in it."""
     n_kf = len(track)
     ckeys = list(anchors.calib)
     R = range_arrays(log.all_ranges(), anchors, {ck: m for m, ck in enumerate(ckeys)})
     v = gtsam.Values()
     for i in range(n_kf):
-        v.insert(X(i), gtsam.Pose2(*track.kf_pose[i]))
-    for a, j in anchors.index.items():
-        v.insert(L(j), anchors.xy[a])
+        v.insert(X(i), start.atPose2(X(i)))
+    for j in anchors.index.values():
+        v.insert(L(j), start.atPoint2(L(j)))
     n_anchors = len(anchors.index)
 
     def read_state(values):
@@ -351,22 +178,33 @@ def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error,
             A[j] = values.atPoint2(L(j))
         return gtsam.utilities.extractPose2(values), A
 
-    calib0 = np.array([anchors.calib[ck] for ck in ckeys], dtype=float).reshape(-1, 2).copy()
+    calib0 = np.array([start.atVector(ck) for ck in ckeys], dtype=float).reshape(-1, 2).copy()
     r = cfg.range
     result, graph, calib, covs, n_outer = alternating_refine(
         NativeMotion(track, log, anchors), v, R, calib0, read_state, noise, r.robust_kernel, r.robust_k,
         np.array([1.0, 0.0]), hold.cov() if hold.held else anchors.calib_prior_cov(),
         calibrate=r.calibrate and not hold.held, max_outer=cfg.refine.max_outer,
         max_iterations=cfg.refine.max_iterations, deadline=deadline, budget=budget)
-    stats.extra["refine_outer_iterations"] = n_outer
-    _budget_stats(stats, cfg, budget, deadline)
     if not (np.all(np.isfinite(calib)) and np.all(calib[:, 0] > 0)):
-        return
+        return None
     for ck, c in zip(ckeys, calib):
         result.insert(ck, np.asarray(c, dtype=float))
-    if not _cost_improved(full, before, result, stats, motion_graph(track, log, anchors), len(R.z)) or not adopt(result, 0, n_kf, track, anchors):
+    return result, graph, covs, n_outer
+
+
+def _alternating(cfg, track, log, anchors, hold, stats, solver_errors, on_error, noise, full, before, deadline,
+                 budget) -> None:
+    solved = solve_by_alternation(cfg, track, log, anchors, hold, noise, before, deadline, budget)
+    _budget_stats(stats, cfg, budget, deadline)
+    if solved is None:
         return
-    for ck, cc in zip(ckeys, covs):
+    result, graph, covs, n_outer = solved
+    stats.extra["refine_outer_iterations"] = n_outer
+    n_kf = len(track)
+    if not _cost_improved(full, before, result, stats, motion_graph(track, log, anchors), len(log.all_ranges())) \
+            or not adopt(result, 0, n_kf, track, anchors):
+        return
+    for ck, cc in zip(anchors.calib, covs):
         anchors.calib_cov[ck] = cc
     try:  # anchors' marginals given the calibration (its own covariance is apart)
         marg = gtsam.Marginals(graph, result)

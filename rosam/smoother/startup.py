@@ -8,8 +8,10 @@
   is nearly straight (along a line scale and offset trade against the anchors' distances),
   released by removing the hold factors once the path bends.
 * ``Startup``: keyframes are dead-reckoned and ranges buffered until enough anchors are fixed;
-  then one batch Levenberg-Marquardt solves that first window (poses, anchors, calibration),
-  also restarted from anchors refitted on offset-corrected ranges, and seeds the window.
+  then one batch solves that first window (poses, anchors, calibration), as the refine does
+  (alternation.py: native range factors, the calibration in closed form and along its
+  profile; the joint model's LM only to finish a solve that did not converge), also restarted
+  from anchors refitted on offset-corrected ranges, and seeds the window.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from rosam.core.trilateration import StartFinder
 
 from . import factors as F
 from .graph import L, WorkBudget, adopt, elimination_order, full_graph, levenberg_marquardt
+from .refine import bias_key, solve_by_alternation
 from .window import SOLVER_ERRORS
 
 
@@ -239,10 +242,9 @@ class Startup:
         pushes every anchor out (or in) so far that the batch settles in a neighbouring basin
         (wrong-signed offset, scale < 1, anchors metres off). The lowest joint robust cost
         wins; no ground truth involved."""
-        iters = self.cfg.refine.max_iterations
         budget = WorkBudget(self.scfg.max_batch_linearisations)  # one process() call must not stall
-        order = elimination_order(graph)  # one graph, several starts
-        best = levenberg_marquardt(graph, values, iters, budget=budget, order=order)
+        solve = self._solver(graph, budget)
+        best = solve(values)
         best_cost = graph.error(best)
         an = self.anchors
         unknown = [a for a in an.index if a not in an.known]
@@ -265,7 +267,7 @@ class Startup:
                 for ck in an.calib:
                     v.update(ck, np.array([1.0, b0]))
                 try:
-                    res = levenberg_marquardt(graph, v, iters, budget=budget, order=order)
+                    res = solve(v)
                 except SOLVER_ERRORS as e:
                     self.errors(e, solver=True)
                     continue
@@ -275,3 +277,31 @@ class Startup:
                     best, best_cost = res, cost
         self.stats.extra["startup_offset_starts"] = tried
         return best
+
+    def _solver(self, graph, budget: WorkBudget):
+        """``solve(values)`` of the start-up batch: as the refine solves (``refine.method``),
+        by default alternating native range factors with a closed-form calibration (a Python
+        factor per range per iteration made this one call last seconds with many anchors),
+        else LM on the calibrated factors. An alternation that has not converged in
+        ``refine.max_outer`` (or left the calibration's domain) is finished by that LM from
+        where it got to, so every start ends at the joint model's optimum, as before."""
+        if self.cfg.refine.method == "custom":
+            order = elimination_order(graph)  # one graph, several starts
+            return lambda v: levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order)
+
+        orders: list = []  # the joint graph's COLAMD order, when first needed
+
+        def solve(v):
+            solved = solve_by_alternation(self.cfg, self.track, self.log, self.anchors, self.hold,
+                                          self.ranges.noise, v, None, budget.native())
+            if solved is not None:
+                v = solved[0]
+                for m in range(len(self.anchors.calib)):  # its b / s keys are not in this graph
+                    v.erase(bias_key(m))
+                if solved[3] < self.cfg.refine.max_outer and not budget.spent:
+                    return v  # converged: the joint model's optimum to LM's tolerance
+            # else the exact joint model finishes what the alternation began
+            if not orders:
+                orders.append(elimination_order(graph))
+            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=orders[0])
+        return solve
