@@ -243,13 +243,13 @@ class Startup:
         (wrong-signed offset, scale < 1, anchors metres off). The lowest joint robust cost
         wins; no ground truth involved."""
         budget = WorkBudget(self.scfg.max_batch_linearisations)  # one process() call must not stall
-        solve = self._solver(graph, budget)
-        best = solve(values)
+        solve, finish = self._solver(graph, budget)
+        best, done = solve(values)
         best_cost = graph.error(best)
         an = self.anchors
         unknown = [a for a in an.index if a not in an.known]
         if not (self.cfg.range.calibrate and not self.hold.held and unknown and an.calib):
-            return best
+            return best if done else finish(best)
         tried = []
         for f in self.scfg.offset_starts:
             if budget.spent:
@@ -267,41 +267,43 @@ class Startup:
                 for ck in an.calib:
                     v.update(ck, np.array([1.0, b0]))
                 try:
-                    res = solve(v)
+                    res, res_done = solve(v)
                 except SOLVER_ERRORS as e:
                     self.errors(e, solver=True)
                     continue
                 cost = graph.error(res)
                 tried.append((b0, float(cost)))
                 if math.isfinite(cost) and cost < best_cost * (1.0 - 1e-6):  # not a rounding tie
-                    best, best_cost = res, cost
+                    best, best_cost, done = res, cost, res_done
         self.stats.extra["startup_offset_starts"] = tried
-        return best
+        return best if done else finish(best)
 
     def _solver(self, graph, budget: WorkBudget):
-        """``solve(values)`` of the start-up batch: as the refine solves (``refine.method``),
-        by default alternating native range factors with a closed-form calibration (a Python
-        factor per range per iteration made this one call last seconds with many anchors),
-        else LM on the calibrated factors. An alternation that has not converged in
-        ``refine.max_outer`` (or left the calibration's domain) is finished by that LM from
-        where it got to, so every start ends at the joint model's optimum, as before."""
-        if self.cfg.refine.method == "custom":
-            order = elimination_order(graph)  # one graph, several starts
-            return lambda v: levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order)
+        """(``solve(values)`` -> (values, converged), ``finish(values)``) of the start-up
+        batch: as the refine solves (``refine.method``), by default alternating native range
+        factors with a closed-form calibration (a Python factor per range per iteration made
+        this one call last seconds with many anchors), else LM on the calibrated factors. The
+        start that wins, if its alternation had not converged in ``refine.max_outer`` (or left
+        the calibration's domain), is finished by that LM from where it got to, so the batch
+        ends at the joint model's optimum, as before; the others are judged by their cost so
+        far (never below their optimum's)."""
+        order: list = []  # the joint graph's COLAMD order (one graph, several starts), when first needed
 
-        orders: list = []  # the joint graph's COLAMD order, when first needed
+        def finish(v):
+            if not order:
+                order.append(elimination_order(graph))
+            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order[0])
+
+        if self.cfg.refine.method == "custom":
+            return (lambda v: (finish(v), True)), finish
 
         def solve(v):
             solved = solve_by_alternation(self.cfg, self.track, self.log, self.anchors, self.hold,
                                           self.ranges.noise, v, None, budget.native())
-            if solved is not None:
-                v = solved[0]
-                for m in range(len(self.anchors.calib)):  # its b / s keys are not in this graph
-                    v.erase(bias_key(m))
-                if solved[3] < self.cfg.refine.max_outer and not budget.spent:
-                    return v  # converged: the joint model's optimum to LM's tolerance
-            # else the exact joint model finishes what the alternation began
-            if not orders:
-                orders.append(elimination_order(graph))
-            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=orders[0])
-        return solve
+            if solved is None:
+                return v, False
+            v = solved[0]
+            for m in range(len(self.anchors.calib)):  # its b / s keys are not in this graph
+                v.erase(bias_key(m))
+            return v, solved[3] < self.cfg.refine.max_outer and not budget.spent
+        return solve, finish
