@@ -142,7 +142,9 @@ def test_keyframes_with_only_odometry_wait_for_a_range():
     (lazy, online), (eager, online0) = runs[5.0], runs[0.0]
     keyframes = lazy.stats.extra["keyframes"]
     assert lazy.stats.extra["updates"] < eager.stats.extra["updates"] - 10
-    assert eager.stats.extra["updates"] >= keyframes - 15  # the start-up batch takes the first ones
+    # the start-up batch takes the first ones, and the window's first update those that came
+    # while its starts ran (one a keyframe)
+    assert eager.stats.extra["updates"] >= keyframes - 20
     gap = [t for t in online if 30.0 <= t < 42.0]
     for t in gap:
         (p, c), (p0, c0) = online[t], online0[t]

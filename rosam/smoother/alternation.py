@@ -74,16 +74,18 @@ def bias_key(m: int) -> int:
     return (ord("b") << 56) | m
 
 
-def profile_gradient(d, R: RangeArrays, calib, kernel: str, k: float, prior_mean, prior_cov) -> np.ndarray:
+def profile_gradient(d, R: RangeArrays, calib, kernel: str, k: float, prior_mean, prior_cov,
+                     sigma: np.ndarray | None = None) -> np.ndarray:
     """d f / d s of each calibration's profile cost f(s) = min over the geometry and b / s of
     the joint cost, at a native solve's optimum for the held scales (envelope theorem: the
     partial derivative there, the geometry and b / s held): the range residual
     (s d + s beta - z) / sigma moves by (d + beta) / sigma, the calibration prior by (1, beta)."""
+    sigma = R.sigma if sigma is None else sigma  # the ranges' sigmas as weighed
     s, beta = calib[:, 0], calib[:, 1] / calib[:, 0]
     sr, br = s[R.calib], beta[R.calib]
-    r = (sr * d + sr * br - R.z) / R.sigma
+    r = (sr * d + sr * br - R.z) / sigma
     psi = robust_weights(r, kernel, k) * r
-    g = np.bincount(R.calib, weights=psi * (d + br) / R.sigma, minlength=len(calib))
+    g = np.bincount(R.calib, weights=psi * (d + br) / sigma, minlength=len(calib))
     var = np.diag(prior_cov)
     return g + (s - prior_mean[0]) / var[0] + beta * (s * beta - prior_mean[1]) / var[1]
 
@@ -143,6 +145,13 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
     relinearised = hasattr(base_graph, "gap")  # a NativeMotion (refine.py)
     order = None
     secant = ProfileSecant(math.sqrt(prior_cov[0, 0]))
+    # Each range weighed by its shared model's sigma (graph.NoiseCache: the calibrated model's
+    # own) over the scale, exactly: a model shared again at 1 mm steps of sigma / s made the
+    # cost jump as the scale moved, and the alternation wandered at that jump's size.
+    shared, exact = (noise.shared, noise.exact) if hasattr(noise, "exact") else ((lambda x: x), noise)
+    sigma = shared(R.sigma)
+    models, model_of = np.unique(np.column_stack([sigma, R.calib]), axis=0, return_inverse=True)
+    model_list = model_of.ravel().tolist()
     # each range's keys and sensor offset: the same in every solve (a whole log's worth)
     ends = list(zip(R.pose_key.tolist(), R.anchor_key.tolist(), [bias_key(c) for c in R.calib.tolist()],
                     [gtsam.Pose2(x, y, 0.0) for x, y in R.offset.tolist()]))
@@ -150,7 +159,7 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
         graph = base_graph(values) if relinearised else gtsam.NonlinearFactorGraph(base_graph)
         s = calib[R.calib, 0]
         zc = R.z / s
-        sc = R.sigma / np.abs(s)
+        scaled = [exact(float(sg / abs(calib[int(m), 0]))) for sg, m in models]
         v = gtsam.Values(values)
         for m in range(M):
             key = bias_key(m)
@@ -161,8 +170,8 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
             graph.add(gtsam.PriorFactorDouble(key, float(prior_mean[1] / calib[m, 0]),
                                               gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(prior_cov[1, 1]) / calib[m, 0]))))
         add, factor = graph.add, gtsam.RangeFactorWithTransformBias2D
-        for (pk, ak, bk, off), z, sg in zip(ends, zc.tolist(), sc.tolist()):
-            add(factor(pk, ak, bk, z, noise(sg), off))
+        for (pk, ak, bk, off), z, n in zip(ends, zc.tolist(), model_list):
+            add(factor(pk, ak, bk, z, scaled[n], off))
         if order is None:  # every solve of the alternation has the same structure
             order = elimination_order(graph)
         values = levenberg_marquardt(graph, v, max_iterations, deadline, budget, order)
@@ -186,14 +195,19 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
                 secant.prev = None
                 continue
             fallback = None
+        # an outer iteration that lowered the joint cost by less than LM's own tolerance on it
+        # ends the alternation as it ends an LM: the calibration's last steps then move the
+        # cost by nothing (the inner solves stop at that tolerance, so they disagree a little)
+        flat = 0.0 <= last_cost - cost <= LM_RELATIVE_TOL * cost + LM_ABSOLUTE_TOL
         last_cost = cost
         poses, anchors = read_state(values)
         d = distances(R, poses, anchors)
-        new, covs = calibration_step(d, R.z, R.sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
-        grad = profile_gradient(d, R, calib, kernel, k, prior_mean, prior_cov)
+        new, covs = calibration_step(d, R.z, sigma, R.calib, kernel, k, prior_mean, prior_cov, calib)
+        grad = profile_gradient(d, R, calib, kernel, k, prior_mean, prior_cov, sigma)
         stepped = secant.step(calib[:, 0], grad, new[:, 0]) if hold_off <= 0 else None
         change = float(np.max(np.abs(new - calib))) if len(calib) else 0.0
-        if stepped is not None and n_outer < max_outer - 1 and not (change < tol and settled):
+        done = (change < tol or flat) and settled
+        if stepped is not None and n_outer < max_outer - 1 and not done:
             # along the profile the scale and the geometry move together; kept only if the
             # next solve's cost is lower, else back to the closed-form step
             fallback = (gtsam.Values(values), new.copy())
@@ -204,7 +218,7 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
                 break
             continue
         calib = new
-        if (change < tol and settled) or _out_of_budget(deadline, budget):
+        if done or _out_of_budget(deadline, budget):
             break
         # Block coordinate descent creeps along the scale-geometry valley (the step shrinks
         # by a nearly constant ratio, ~0.95 per outer iteration on a noisy sim): extrapolate

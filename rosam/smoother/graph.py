@@ -132,6 +132,15 @@ class NoiseCache:
             m = self._cache[key] = F.range_noise(max(key, 1) / 1000.0, self.kernel, self.k)
         return m
 
+    @staticmethod
+    def shared(sigma: np.ndarray) -> np.ndarray:
+        """The sigmas the models of ``__call__`` have (1 mm steps, at least 1 mm)."""
+        return np.maximum(np.round(np.asarray(sigma, dtype=float) * 1000.0), 1.0) / 1000.0
+
+    def exact(self, sigma: float):
+        """A model of exactly ``sigma``, not shared (see alternation.alternating_refine)."""
+        return F.range_noise(sigma, self.kernel, self.k)
+
 
 def range_factor(rec: RangeRecord, anchor_index: int, calib_key: int, noise: NoiseCache):
     return F.calibrated_range_factor(X(rec.k), L(anchor_index), calib_key, rec.offset, rec.z,
@@ -214,14 +223,15 @@ def elimination_order(graph: gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
                         max_iterations: int = 100, deadline: float | None = None,
-                        budget: WorkBudget | None = None, order: gtsam.Ordering | None = None) -> gtsam.Values:
+                        budget: WorkBudget | None = None, order: gtsam.Ordering | None = None,
+                        relative_tol: float = LM_RELATIVE_TOL) -> gtsam.Values:
     """Batch LM. With ``deadline`` (a time.monotonic() instant) or ``budget`` the iterations
     are driven from here and stop at it, returning the values reached so far: LM never
     increases the error, so an early stop is never worse than ``initial``. (gtsam's optimize()
     has no such limit; from a bad start on a long log one iteration can take seconds.)"""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(LM_RELATIVE_TOL)
+    params.setRelativeErrorTol(relative_tol)
     params.setAbsoluteErrorTol(LM_ABSOLUTE_TOL)
     if order is not None:  # elimination_order(graph)
         params.setOrdering(order)

@@ -157,12 +157,13 @@ def _cost_improved(graph, before: gtsam.Values, after: gtsam.Values, stats, moti
     return False
 
 
-def solve_by_alternation(cfg, track, log, anchors, hold, noise, start: gtsam.Values, deadline, budget):
+def solve_by_alternation(cfg, track, log, anchors, hold, noise, start: gtsam.Values, deadline, budget,
+                         n_kf: int | None = None):
     """The log's batch by alternation from ``start`` (its keyframes, anchors and calibration
     C keys): (values with the C keys, graph of the last solve, calibration covariances, outer
     iterations), or None when the calibration left its domain. The start-up batch's solve
-    too: no Python factor in it."""
-    n_kf = len(track)
+    too: no Python factor in it (``n_kf``: the keyframes in its log, the track having grown)."""
+    n_kf = len(track) if n_kf is None else n_kf
     ckeys = list(anchors.calib)
     R = range_arrays(log.all_ranges(), anchors, {ck: m for m, ck in enumerate(ckeys)})
     v = gtsam.Values()

@@ -139,7 +139,7 @@ class Smoother:
         if self.log.keep or self.startup.active:
             self.log.betweens.append(rec)
         if self.startup.active:
-            for a, xy, cov in self.anchors.fixed():
+            for a, xy, cov in self.anchors.fixed() if self.startup.entering else ():
                 self.anchors.enter(a, xy, cov, prior=False, t=self._now())
             self._start_window(force)
             return
@@ -163,9 +163,8 @@ class Smoother:
                 self.log.refine_only.append(rec)
 
     def _start_window(self, force: bool) -> None:
-        if not self.startup.ready(force):
+        if not self.startup.ready(force) or not self.startup.batch(force):
             return
-        self.startup.batch()
         self.window.start(self.log.betweens, self.log.ranges, self.anchors.prior,
                           [(rec, robot_range) for rec in self.log.robot_ranges])
         if not self.log.keep:

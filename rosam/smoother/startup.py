@@ -27,7 +27,8 @@ from rosam.core.multilateration import straightness
 from rosam.core.trilateration import StartFinder
 
 from . import factors as F
-from .graph import L, WorkBudget, adopt, elimination_order, full_graph, levenberg_marquardt
+from .graph import L, Log, WorkBudget, adopt, elimination_order, full_graph, levenberg_marquardt
+from .motion import compose
 from .refine import bias_key, solve_by_alternation
 from .window import SOLVER_ERRORS
 
@@ -159,9 +160,14 @@ class Startup:
         self.check_start = check_start and heading_known
         self.heading_known = heading_known and not self.check_start
         self.active = True
+        self._job: tuple | None = None  # the batch under way: (its starts, keyframes in its graph)
+        self._batch_log = log  # the records in its graph
 
     def ready(self, force: bool) -> bool:
-        """Enough anchors (or waited long enough), and the heading found when it was unknown."""
+        """Enough anchors (or waited long enough), and the heading found when it was unknown;
+        or the batch under way."""
+        if self._job is not None:
+            return True
         n = len(self.anchors.index)
         kf_t = self.track.kf_t
         waited = kf_t[-1] - kf_t[0]
@@ -218,30 +224,62 @@ class Startup:
             "shift_m": float(np.hypot(*fit.shift)), "shift_sigmas": shift_s}
         return True
 
-    def batch(self) -> None:
-        """Solve the start-up window (poses, anchors, calibration) in one batch."""
-        an = self.anchors
-        for a in list(an.index):  # buffered ranges of the fixed anchors join the batch
-            for rec in an.buffer.pop(a, []):
-                self.log.ranges.append(rec)
-                self.stats.ranges_used += 1
-        self.hold.held = not self.hold.observable(self.track)
-        self.stats.extra["calibration_held_at_startup"] = self.hold.held
-        graph, values = full_graph(self.track, self.log, an, self.ranges, self.hold)
+    def batch(self, force: bool = False) -> bool:
+        """Solve the start-up window (poses, anchors, calibration) in one batch, one start of
+        it per call (a keyframe's): True when solved and adopted, the window to start. The
+        keyframes that came meanwhile follow the solved ones by their odometry; anchors wait
+        (``entering``). ``force`` (the stream's end): every start in this call."""
+        if self._job is None:
+            an = self.anchors
+            for a in list(an.index):  # buffered ranges of the fixed anchors join the batch
+                for rec in an.buffer.pop(a, []):
+                    self.log.ranges.append(rec)
+                    self.stats.ranges_used += 1
+            self.hold.held = not self.hold.observable(self.track)
+            self.stats.extra["calibration_held_at_startup"] = self.hold.held
+            graph, values = full_graph(self.track, self.log, an, self.ranges, self.hold)
+            # the log as the graph has it: records keep coming while the starts run
+            self._batch_log = Log(keep=True)
+            for name in ("betweens", "ranges", "refine_only", "robot_ranges"):
+                setattr(self._batch_log, name, list(getattr(self.log, name)))
+            self._job = (self._starts(graph, values), len(self.track))
+        steps, n = self._job
         try:
-            adopt(self._solve(graph, values), 0, len(self.track), self.track, an)
+            while True:
+                next(steps)
+                if not force:
+                    return False
+        except StopIteration as solved:
+            adopt(solved.value, 0, n, self.track, self.anchors)
         except SOLVER_ERRORS as e:
             self.errors(e, solver=True)
+        self._follow(n)
+        self._job, self._batch_log = None, self.log
         self.active = False
-        self.stats.extra["startup_s"] = float(self.track.kf_t[-1] - self.track.kf_t[0])
+        self.stats.extra["startup_s"] = float(self.track.kf_t[n - 1] - self.track.kf_t[0])
+        return True
 
-    def _solve(self, graph, values) -> gtsam.Values:
+    @property
+    def entering(self) -> bool:
+        """Whether anchors may join now: not while a batch is under way (its graph is made)."""
+        return self._job is None
+
+    def _follow(self, n: int) -> None:
+        """Keyframes n.. (after the batch's graph was made) follow the solved ones by their
+        odometry, as the window's waiting keyframes do."""
+        P = self.track.kf_pose
+        for rec in self.log.betweens:
+            if rec.j >= n and rec.i != rec.j:  # (i == j: a robot's start prior; its pose stays)
+                P[rec.j] = compose(P[rec.i], rec.rel)
+
+    def _starts(self, graph, values):
         """From the initialiser's anchors and, with the offset free, also from anchors
         multilaterated on ranges corrected by other offsets (``offset_starts`` prior sigmas):
         the initialiser fits uncorrected ranges, and an offset of a few tenths of a metre
         pushes every anchor out (or in) so far that the batch settles in a neighbouring basin
         (wrong-signed offset, scale < 1, anchors metres off). The lowest joint robust cost
-        wins; no ground truth involved."""
+        wins; no ground truth involved. A generator: it yields after each start (batch()
+        runs one a call) and returns the solution."""
         budget = WorkBudget(self.scfg.max_batch_linearisations)  # one process() call must not stall
         solve, finish = self._solver(graph, budget)
         best, done = solve(values)
@@ -266,6 +304,7 @@ class Startup:
             else:
                 for ck in an.calib:
                     v.update(ck, np.array([1.0, b0]))
+                yield  # the next start in the next call
                 try:
                     res, res_done = solve(v)
                 except SOLVER_ERRORS as e:
@@ -276,6 +315,8 @@ class Startup:
                 if math.isfinite(cost) and cost < best_cost * (1.0 - 1e-6):  # not a rounding tie
                     best, best_cost, done = res, cost, res_done
         self.stats.extra["startup_offset_starts"] = tried
+        if not done:
+            yield  # the finish in a call of its own
         return best if done else finish(best)
 
     def _solver(self, graph, budget: WorkBudget):
@@ -283,27 +324,28 @@ class Startup:
         batch: as the refine solves (``refine.method``), by default alternating native range
         factors with a closed-form calibration (a Python factor per range per iteration made
         this one call last seconds with many anchors), else LM on the calibrated factors. The
-        start that wins, if its alternation had not converged in ``refine.max_outer`` (or left
-        the calibration's domain), is finished by that LM from where it got to, so the batch
-        ends at the joint model's optimum, as before; the others are judged by their cost so
-        far (never below their optimum's)."""
+        start that wins is finished by that LM from where its alternation got to, so the
+        batch ends at the joint model's optimum: where the valley is flat the alternation's
+        stopping point can lie off it by little cost and much geometry (one anchor: online
+        ATE 0.11 -> 0.16-0.19 m unfinished). The others are judged by their cost so far
+        (never below their optimum's)."""
         order: list = []  # the joint graph's COLAMD order (one graph, several starts), when first needed
 
         def finish(v):
             if not order:
                 order.append(elimination_order(graph))
-            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order[0])
+            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order[0],
+                                       relative_tol=1e-10)
 
         if self.cfg.refine.method == "custom":
             return (lambda v: (finish(v), True)), finish
 
         def solve(v):
-            solved = solve_by_alternation(self.cfg, self.track, self.log, self.anchors, self.hold,
-                                          self.ranges.noise, v, None, budget.native())
-            if solved is None:
-                return v, False
-            v = solved[0]
-            for m in range(len(self.anchors.calib)):  # its b / s keys are not in this graph
-                v.erase(bias_key(m))
-            return v, solved[3] < self.cfg.refine.max_outer and not budget.spent
+            solved = solve_by_alternation(self.cfg, self.track, self._batch_log, self.anchors, self.hold,
+                                          self.ranges.noise, v, None, budget.native(), n_kf=self._job[1])
+            if solved is not None:
+                v = solved[0]
+                for m in range(len(self.anchors.calib)):  # its b / s keys are not in this graph
+                    v.erase(bias_key(m))
+            return v, False
         return solve, finish
