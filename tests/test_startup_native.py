@@ -128,3 +128,49 @@ def test_the_native_start_up_ends_where_the_joint_model_does():
     assert native["anchor_rmse_m"] < 0.05
     assert native["ate_online_m"] == pytest.approx(joint["ate_online_m"], abs=0.005)
     assert native["ate_final_m"] == pytest.approx(joint["ate_final_m"], abs=0.005)
+
+
+def test_the_start_up_batch_runs_one_start_per_call_and_the_finish_in_one_more(monkeypatch):
+    """No process() call holds the stream for the whole batch (issue 26): its starts (the
+    initialiser's anchors, then each offset start) come one per keyframe, the joint LM's
+    finish in a call of its own; the records that came meanwhile are in the window after it
+    and the estimate is finite throughout."""
+    import rosam.smoother.startup as S
+
+    solves, finishes = [], []
+    real_alt, real_lm = S.solve_by_alternation, S.levenberg_marquardt
+    monkeypatch.setattr(S, "solve_by_alternation", lambda *a, **k: solves.append(1) or real_alt(*a, **k))
+    monkeypatch.setattr(S, "levenberg_marquardt", lambda *a, **k: finishes.append(1) or real_lm(*a, **k))
+    src = open_source("sim:loop?seed=1&range_scale=1.07&range_offset=0.5&duration_s=60", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    per_call = []
+    for ev in src:
+        n0, f0 = len(solves), len(finishes)
+        sm.process(ev)
+        if len(solves) + len(finishes) > n0 + f0:
+            per_call.append((len(solves) - n0, len(finishes) - f0))
+        e = sm.estimate()
+        assert e is None or np.all(np.isfinite(e.pose))
+    sm.finish()
+    assert per_call == [(1, 0), (1, 0), (1, 0), (0, 1)]  # three starts, then the finish
+    extra = sm.stats.extra
+    assert len(extra["startup_offset_starts"]) == 2 and extra["updates"] > 0
+    assert sm.window.isam is not None
+
+
+def test_a_stream_that_ends_during_the_start_up_batch_finishes_it_in_finish(monkeypatch):
+    import rosam.smoother.startup as S
+
+    solves = []
+    real_alt = S.solve_by_alternation
+    monkeypatch.setattr(S, "solve_by_alternation", lambda *a, **k: solves.append(1) or real_alt(*a, **k))
+    src = open_source("sim:loop?seed=1&range_scale=1.07&range_offset=0.5&duration_s=60", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    for ev in src:
+        sm.process(ev)
+        if solves:  # the first start ran: the stream ends here
+            break
+    assert sm.startup.active
+    sm.finish()
+    assert not sm.startup.active and len(solves) == 3 and sm.window.isam is not None
+    assert np.all(np.isfinite(sm.final_trajectory().poses))
