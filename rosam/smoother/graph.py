@@ -223,15 +223,14 @@ def elimination_order(graph: gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
                         max_iterations: int = 100, deadline: float | None = None,
-                        budget: WorkBudget | None = None, order: gtsam.Ordering | None = None,
-                        relative_tol: float = LM_RELATIVE_TOL) -> gtsam.Values:
+                        budget: WorkBudget | None = None, order: gtsam.Ordering | None = None) -> gtsam.Values:
     """Batch LM. With ``deadline`` (a time.monotonic() instant) or ``budget`` the iterations
     are driven from here and stop at it, returning the values reached so far: LM never
     increases the error, so an early stop is never worse than ``initial``. (gtsam's optimize()
     has no such limit; from a bad start on a long log one iteration can take seconds.)"""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(relative_tol)
+    params.setRelativeErrorTol(LM_RELATIVE_TOL)
     params.setAbsoluteErrorTol(LM_ABSOLUTE_TOL)
     if order is not None:  # elimination_order(graph)
         params.setOrdering(order)

@@ -10,8 +10,8 @@
 * ``Startup``: keyframes are dead-reckoned and ranges buffered until enough anchors are fixed;
   then one batch solves that first window (poses, anchors, calibration), as the refine does
   (alternation.py: native range factors, the calibration in closed form and along its
-  profile; the joint model's LM only to finish a solve that did not converge), also restarted
-  from anchors refitted on offset-corrected ranges, and seeds the window.
+  profile; the joint model's LM to finish the winning start), also restarted from anchors
+  refitted on offset-corrected ranges, one start per call, and seeds the window.
 """
 from __future__ import annotations
 
@@ -334,8 +334,7 @@ class Startup:
         def finish(v):
             if not order:
                 order.append(elimination_order(graph))
-            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order[0],
-                                       relative_tol=1e-10)
+            return levenberg_marquardt(graph, v, self.cfg.refine.max_iterations, budget=budget, order=order[0])
 
         if self.cfg.refine.method == "custom":
             return (lambda v: (finish(v), True)), finish
