@@ -174,3 +174,29 @@ def test_a_stream_that_ends_during_the_start_up_batch_finishes_it_in_finish(monk
     sm.finish()
     assert not sm.startup.active and len(solves) == 3 and sm.window.isam is not None
     assert np.all(np.isfinite(sm.final_trajectory().poses))
+
+
+def test_a_defect_inside_the_start_up_batch_is_counted_and_the_window_starts(monkeypatch):
+    """An exception that is not a solver's, raised between the batch's calls, ends the batch
+    (counted as an internal error, the estimate kept) instead of leaving a dead batch that
+    every later keyframe would trip on."""
+    import rosam.smoother.startup as S
+
+    calls = []
+
+    def broken(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:  # the second start
+            raise TypeError("a defect")
+        return real(*a, **k)
+
+    real = S.solve_by_alternation
+    monkeypatch.setattr(S, "solve_by_alternation", broken)
+    src = open_source("sim:loop?seed=1&range_scale=1.07&range_offset=0.5&duration_s=60", Config())
+    sm = Smoother(SmootherConfig(), EstimatorContext.from_meta(src.meta, use_known_anchors=False))
+    for ev in src:
+        sm.process(ev)
+    sm.finish()
+    assert sm.stats.extra["internal_errors"] == 1 and "TypeError: a defect" in sm.stats.extra["error_messages"][0]
+    assert not sm.startup.active and sm.window.isam is not None and sm.stats.extra["updates"] > 10
+    assert np.all(np.isfinite(sm.final_trajectory().poses))

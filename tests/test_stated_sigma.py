@@ -56,7 +56,7 @@ def test_a_solver_error_is_a_warning_with_its_count(monkeypatch):
 
     def failing(self, graph, values, stamps):
         calls["n"] += 1
-        if calls["n"] in (20, 40):
+        if calls["n"] in (10, 25):  # of the 37 updates of this run
             raise RuntimeError("Indeterminant linear system detected while working near variable 7")
         return real(self, graph, values, stamps)
 

@@ -253,6 +253,8 @@ class Startup:
             adopt(solved.value, 0, n, self.track, self.anchors)
         except SOLVER_ERRORS as e:
             self.errors(e, solver=True)
+        except Exception as e:  # noqa: BLE001 - a defect: counted, and the window starts from here
+            self.errors(e)
         self._follow(n)
         self._job, self._batch_log = None, self.log
         self.active = False
