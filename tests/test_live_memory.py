@@ -149,7 +149,7 @@ def test_scale_normal_equations_are_summed_in_bounded_memory_to_the_same_bits():
     import tracemalloc
 
     from rosam.smoother.config import SmootherConfig
-    from rosam.smoother.refine import robust_weights
+    from rosam.smoother.alternation import robust_weights
     from rosam.smoother.scale import ScaleFit
 
     fit = ScaleFit(SmootherConfig(), None, None)

@@ -105,7 +105,7 @@ def test_composed_odometry_covariance_matches_sampling():
 
 
 def test_calibration_step_recovers_scale_and_offset_and_downweights_outliers():
-    from rosam.smoother.refine import calibration_step, robust_weights
+    from rosam.smoother.alternation import calibration_step, robust_weights
     rng = np.random.default_rng(3)
     d = rng.uniform(2.0, 40.0, 400)
     z = 1.07 * d + 0.15 + rng.normal(0, 0.05, 400)

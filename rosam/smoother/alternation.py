@@ -13,6 +13,7 @@ import numpy as np
 
 from .graph import LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, elimination_order, levenberg_marquardt
 
+
 @dataclass
 class RangeArrays:
     """The log's range factors as arrays (one row per range)."""
@@ -124,7 +125,7 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
     calibration variables), or a NativeMotion, which makes it at each solve's start values
     (the alternation then also goes on until its linearised factors agree with their exact
     cost to LM's own relative tolerance); ``values``: poses and anchors; ``read_state(values)`` -> (poses
-    (K, 3), anchors (J, 2)); ``noise(sigma)`` -> a robust noise model.
+    (K, 3), anchors (J, 2)); ``noise``: the ranges' graph.NoiseCache.
 
     The offset is strongly coupled to the anchors (a longer range or a farther anchor), so it
     stays in the native solve: ranges divided by the scale, z / s = d + b / s, with gtsam's
@@ -148,8 +149,7 @@ def alternating_refine(base_graph, values: gtsam.Values, R: RangeArrays,
     # Each range weighed by its shared model's sigma (graph.NoiseCache: the calibrated model's
     # own) over the scale, exactly: a model shared again at 1 mm steps of sigma / s made the
     # cost jump as the scale moved, and the alternation wandered at that jump's size.
-    shared, exact = (noise.shared, noise.exact) if hasattr(noise, "exact") else ((lambda x: x), noise)
-    sigma = shared(R.sigma)
+    sigma, exact = noise.shared(R.sigma), noise.exact
     models, model_of = np.unique(np.column_stack([sigma, R.calib]), axis=0, return_inverse=True)
     model_list = model_of.ravel().tolist()
     # each range's keys and sensor offset: the same in every solve (a whole log's worth)

@@ -257,9 +257,9 @@ class RefineConfig:
     method: str = knob("alternating", choices=("alternating", "custom"), why="alternating: "
                        "native range factors on corrected ranges alternated with a closed-form "
                        "calibration, the scale stepped along its profile (the same cost, much "
-                       "faster); the start-up batch too, finished by the joint model where the "
-                       "alternation has not converged; custom: one joint solve with the "
-                       "calibrated Python factor, to check it against")
+                       "faster); the start-up batch too, its winning start finished by the joint "
+                       "model's LM; custom: one joint solve with the calibrated Python factor, to "
+                       "check it against")
     max_outer: int = knob(12, lo=1, hi=1000, why="alternations")
     max_iterations: int = knob(100, lo=1, hi=100000, why="LM iterations per solve (also the "
                                "start-up batch)")

@@ -20,13 +20,11 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
-from .alternation import (RangeArrays, _out_of_budget, alternating_refine, bias_key, calibration_step,  # noqa: F401
-                          distances, profile_gradient, range_arrays, robust_weights)
+from .alternation import alternating_refine, range_arrays
 from .graph import (LM_ABSOLUTE_TOL, LM_RELATIVE_TOL, L, X, WorkBudget, adopt, full_graph, levenberg_marquardt,
                     linearised, motion_graph)
 

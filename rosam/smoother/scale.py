@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .refine import robust_weights
+from .alternation import robust_weights
 from .rows import Rows
 
 _COLS = 7  # k, offset x, offset y, z, sigma, anchor index, calibration index

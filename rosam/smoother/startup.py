@@ -29,7 +29,8 @@ from rosam.core.trilateration import StartFinder
 from . import factors as F
 from .graph import L, Log, WorkBudget, adopt, elimination_order, full_graph, levenberg_marquardt
 from .motion import compose
-from .refine import bias_key, solve_by_alternation
+from .alternation import bias_key
+from .refine import solve_by_alternation
 from .window import SOLVER_ERRORS
 
 
@@ -322,7 +323,8 @@ class Startup:
         return best if done else finish(best)
 
     def _solver(self, graph, budget: WorkBudget):
-        """(``solve(values)`` -> (values, converged), ``finish(values)``) of the start-up
+        """(``solve(values)`` -> (values, finished: at the joint model's optimum already),
+        ``finish(values)``) of the start-up
         batch: as the refine solves (``refine.method``), by default alternating native range
         factors with a closed-form calibration (a Python factor per range per iteration made
         this one call last seconds with many anchors), else LM on the calibrated factors. The
